@@ -1,0 +1,63 @@
+"""Helpers shared by the tests: run a script as a person would, read what it wrote."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+# A few hundred steps: enough to pass through every phase (random actions, pre-training, learning, evaluation).
+TINY = ["--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps", "20", "--batch-size", "64",
+        "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2", "--log-frequency", "50",
+        "--checkpoint-frequency", "0", "--threads", "1"]
+
+
+def run_script(script, *args, timeout=300, check=True):
+    env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, script), *map(str, args)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{script} {' '.join(map(str, args))} exited {proc.returncode}:\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def read_json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def tensorboard_tags(run_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(run_dir)
+    acc.Reload()
+    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+@pytest.fixture(scope="session")
+def random_transitions():
+    """6,000 uniformly random HalfCheetah-v4 transitions as float32 tensors (obs, act, next_obs)."""
+    import gymnasium as gym
+    import numpy as np
+    import torch
+
+    env = gym.make("HalfCheetah-v4")
+    env.action_space.seed(0)
+    obs, _ = env.reset(seed=0)
+    rows = []
+    for _ in range(6000):
+        act = env.action_space.sample()
+        next_obs, _, terminated, truncated, _ = env.step(act)
+        rows.append((obs, act, next_obs))
+        obs = env.reset()[0] if terminated or truncated else next_obs
+    return [torch.tensor(np.array(x), dtype=torch.float32) for x in zip(*rows)]

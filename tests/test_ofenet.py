@@ -1,0 +1,201 @@
+"""The OFENet against the facts of the paper and the authors' release (../shared/reference-notes.md)."""
+
+import copy
+
+import gymnasium as gym
+import pytest
+import torch
+
+import sac_ofe as s
+
+
+def tiny_args(**kw):
+    return s.Args(batch_size=32, ofe_batch_size=32, **kw)
+
+
+def make_agent(obs_dim=11, act_dim=3, **kw):
+    return s.Agent(tiny_args(**kw), obs_dim, act_dim, -torch.ones(act_dim), torch.ones(act_dim), obs_dim, "cpu")
+
+
+def fake_batch(obs_dim=11, act_dim=3, n=32, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.randn(n, obs_dim, generator=g) * 3 + 1, torch.rand(n, act_dim, generator=g) * 2 - 1,
+            torch.randn(n, generator=g), torch.randn(n, obs_dim, generator=g) * 3 + 1, torch.zeros(n))
+
+
+def test_hopper_dims():
+    net = s.OFENet(11, 3)
+    assert (net.dim_z_o, net.dim_z_oa) == (251, 494)
+    z_o, z_oa = net.encode_obs(torch.randn(5, 11)), net.encode_obs_action(torch.randn(5, 11), torch.randn(5, 3))
+    assert z_o.shape == (5, 251) and z_oa.shape == (5, 494)
+    assert [layer.fc.out_features for layer in net.phi_o] == [40] * 6
+
+
+def test_ant_parameter_counts_match_paper_appendix():
+    net = s.OFENet(111, 8, target_dim=27)
+    assert s.count_params(net.phi_o) == 51_840
+    actor = s.Actor(net.dim_z_o, 8, 256, -torch.ones(8), torch.ones(8))
+    assert sum(s.count_params(m) for m in (actor.fc1, actor.fc2, actor.fc_mean)) == 157_960
+    assert s.same_params_width(111, 8, 51_840, net.dim_z_o, 256) == 401
+
+
+@pytest.mark.parametrize("block,layers", [("densenet", 2), ("densenet", 8), ("mlp", 1), ("mlp", 4), ("resnet", 2),
+                                          ("resnet", 8)])
+@pytest.mark.parametrize("activation", sorted(s.ACTIVATIONS))
+def test_every_block_gives_the_same_sizes(block, layers, activation):
+    net = s.OFENet(17, 6, num_layers=layers, block=block, activation=activation)
+    assert (net.dim_z_o, net.dim_z_oa) == (257, 503)
+    net.train()
+    loss = net.aux_loss(torch.randn(8, 17), torch.randn(8, 6), torch.randn(8, 17))
+    loss.backward()
+    assert torch.isfinite(loss)
+    assert net.encode_obs_action(torch.randn(4, 17), torch.randn(4, 6)).shape == (4, 503)
+
+
+def test_densenet_output_contains_its_input():
+    net = s.OFENet(11, 3)
+    obs, act = torch.randn(4, 11), torch.randn(4, 3)
+    z_o = net.encode_obs(obs)
+    z_oa = net.encode_action(z_o, act)
+    assert torch.equal(z_o[:, -11:], obs)  # new units first, input after
+    assert torch.equal(z_oa[:, -(251 + 3):], torch.cat([z_o, act], 1))
+
+
+def test_batchnorm_follows_keras_defaults_and_can_be_removed():
+    bns = [m for m in s.OFENet(11, 3).modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    assert len(bns) == 12 and all(bn.momentum == 0.01 and bn.eps == 1e-3 for bn in bns)
+    assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in s.OFENet(11, 3, batchnorm=False).modules())
+
+
+def test_bad_sizes_are_refused():
+    with pytest.raises(ValueError, match="divisible"):
+        s.OFENet(11, 3, num_layers=7)
+    with pytest.raises(ValueError, match="even"):
+        s.OFENet(11, 3, num_layers=3, block="resnet")
+    with pytest.raises(ValueError, match="target_dim"):
+        s.OFENet(11, 3, target_dim=12)
+
+
+def test_no_action_branch_predicts_from_z_o():
+    net = s.OFENet(11, 3, action_branch=False)
+    assert net.phi_oa is None and net.dim_z_oa is None and net.f_pred.in_features == 251
+    assert net.aux_loss(torch.randn(4, 11), None, torch.randn(4, 11)).ndim == 0
+
+
+def test_ofenet_starts_in_eval_mode_and_aux_update_alone_uses_batch_statistics():
+    agent = make_agent()
+    assert not agent.feats.training
+    before = copy.deepcopy(agent.feats.state_dict())
+    agent.aux_update(fake_batch())
+    after = agent.feats.state_dict()
+    assert not agent.feats.training
+    assert not torch.equal(before["phi_o.0.bn.running_mean"], after["phi_o.0.bn.running_mean"])
+    assert not torch.equal(before["phi_o.0.fc.weight"], after["phi_o.0.fc.weight"])
+
+
+def test_agent_update_leaves_the_ofenet_alone():
+    agent = make_agent()
+    feats, actor, qf = (copy.deepcopy(m.state_dict()) for m in (agent.feats, agent.actor, agent.qf))
+    for seed in range(3):
+        agent.update(fake_batch(seed=seed))
+    for k, v in agent.feats.state_dict().items():  # weights and running statistics alike
+        assert torch.equal(v, feats[k]), k
+    assert not torch.equal(agent.actor.state_dict()["fc1.weight"], actor["fc1.weight"])
+    assert not torch.equal(agent.qf.state_dict()["fc1.weight"], qf["fc1.weight"])
+    assert all(p.requires_grad for p in agent.feats.parameters())  # frozen() gave the gradients back
+
+
+def test_no_aux_lets_the_critic_loss_train_the_ofenet():
+    agent = make_agent(no_aux=True)
+    assert agent.feats.f_pred is None and agent.ofe_optimizer is None
+    before = copy.deepcopy(agent.feats.state_dict())
+    agent.update(fake_batch())
+    after = agent.feats.state_dict()
+    assert not torch.equal(before["phi_o.0.fc.weight"], after["phi_o.0.fc.weight"])
+    assert not torch.equal(before["phi_oa.0.fc.weight"], after["phi_oa.0.fc.weight"])
+
+
+def test_actor_loss_does_not_train_the_critics_or_the_ofenet():
+    agent = make_agent(no_aux=True)
+    z_o = agent.feats.encode_obs(torch.randn(8, 11))
+    a_pi, _ = agent.actor.sample(z_o)
+    with s.frozen(agent.qf, agent.feats):
+        agent.qf(agent.feats.encode_action(z_o.detach(), a_pi)).sum().backward()
+    assert all(p.grad is None for p in list(agent.qf.parameters()) + list(agent.feats.parameters()))
+    assert agent.actor.fc1.weight.grad is not None
+
+
+def test_twin_q_equals_two_separate_networks():
+    qf = s.TwinQ(7, 16)
+    x = torch.randn(5, 7)
+    for i in range(2):
+        w1, b1 = qf.fc1.weight[16 * i:16 * (i + 1)], qf.fc1.bias[16 * i:16 * (i + 1)]
+        h = torch.relu(x @ w1.T + b1)
+        h = torch.relu(h @ qf.w2[i] + qf.b2[i])
+        torch.testing.assert_close(qf(x)[i], (h @ qf.w3[i] + qf.b3[i]).squeeze(-1))
+
+
+def test_actor_log_prob_matches_torch_distributions():
+    torch.manual_seed(0)
+    actor = s.Actor(5, 3, 16, torch.tensor([-2.0, -1, 0]), torch.tensor([2.0, 1, 1]))
+    z = torch.randn(64, 5)
+    torch.manual_seed(1)
+    action, log_prob = actor.sample(z)
+    torch.manual_seed(1)
+    mean, log_std = actor(z)
+    u = mean + log_std.exp() * torch.randn_like(mean)
+    y = torch.tanh(u)
+    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
+    expected = (expected - torch.log(actor.action_scale * (1 - y.pow(2)) + 1e-12)).sum(1)
+    torch.testing.assert_close(action, y * actor.action_scale + actor.action_bias)
+    torch.testing.assert_close(log_prob, expected, rtol=1e-4, atol=1e-3)
+
+
+@pytest.mark.parametrize("env_id,kwargs,obs_dim,target_dim", [
+    ("Hopper-v4", {}, 11, 11), ("Hopper-v5", {}, 11, 11), ("Ant-v4", {}, 27, 27),
+    ("Ant-v4", {"use_contact_forces": True}, 111, 27), ("Ant-v5", {}, 105, 27),
+    ("Ant-v5", {"include_cfrc_ext_in_observation": False}, 27, 27),
+    ("Humanoid-v4", {}, 376, 292), ("Humanoid-v5", {}, 348, 270)])
+def test_default_target_leaves_out_contact_forces(env_id, kwargs, obs_dim, target_dim):
+    env = s.make_env(env_id, kwargs)
+    assert env.observation_space.shape == (obs_dim,)
+    assert s.default_target_dim(env) == target_dim
+
+
+def test_aux_loss_explains_most_of_the_target_variance(random_transitions):
+    """On real random-action transitions, the held-out loss falls below 10% of the target's variance."""
+    torch.manual_seed(0)
+    obs, act, next_obs = random_transitions
+    train, test = slice(0, 5000), slice(5000, None)
+    net = s.OFENet(obs.shape[1], act.shape[1], num_layers=8)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-4)
+    with torch.no_grad():
+        first = net.aux_loss(obs[test], act[test], next_obs[test]).item()
+    for _ in range(2000):
+        idx = torch.randint(5000, (256,))
+        net.train()
+        loss = net.aux_loss(obs[train][idx], act[train][idx], next_obs[train][idx])
+        net.eval()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        final = net.aux_loss(obs[test], act[test], next_obs[test]).item()
+    variance = next_obs[test].var(0).mean().item()
+    assert final < 0.1 * variance < first, (first, final, variance)
+
+
+def test_shared_block_needs_nothing_but_torch():
+    """The block between the markers runs on its own: a researcher can paste it into their code."""
+    src = open(s.__file__).read()
+    block = src[src.index("# ======== OFENet"):src.index("# ======== end of the shared OFENet block")]
+    namespace = {}
+    exec("import torch\nimport torch.nn as nn\nimport torch.nn.functional as F\n" + block, namespace)
+    net = namespace["OFENet"](11, 3)
+    assert net.encode_obs_action(torch.randn(2, 11), torch.randn(2, 3)).shape == (2, 494)
+
+
+def test_make_env_refuses_discrete_actions():
+    with pytest.raises(SystemExit, match="Discrete"):
+        s.make_env("CartPole-v1", {})
+    assert isinstance(s.make_env("Hopper-v5", {}).action_space, gym.spaces.Box)
