@@ -48,6 +48,8 @@ class Args:
     """use PyTorch's deterministic algorithms (same seed, same results on CPU)"""
     cuda: bool = False
     """train on CUDA when it is available"""
+    compile: bool = False
+    """torch.compile the loss computations (eager where compilation is unavailable)"""
     threads: int = 0
     """torch threads for intra-op parallelism (0: PyTorch's default)"""
     track: bool = False
@@ -376,6 +378,27 @@ class TwinQ(nn.Module):
         return torch.baddbmm(self.b3, h, self.w3).squeeze(-1)
 
 
+def compiled(fn):
+    """torch.compile(fn), or fn itself, with one message, where compilation is unavailable here."""
+    import torch._inductor.config
+
+    torch._inductor.config.fallback_random = True  # eager's random numbers: compiled and eager runs agree
+    fast = torch.compile(fn)
+
+    def call(*args):
+        nonlocal fast
+        if fast is not None:
+            try:
+                return fast(*args)
+            except Exception as e:  # no C++ compiler, an unsupported platform: compilation fails before running
+                print(f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); running eager",
+                      file=sys.stderr, flush=True)
+                fast = None
+        return fn(*args)
+
+    return call
+
+
 @contextlib.contextmanager
 def frozen(*modules: nn.Module):
     """Gradients flow through these modules to their inputs, but their weights get none."""
@@ -442,9 +465,19 @@ class Agent:
 
         # Under no-aux the critics' loss trains the OFENet, with the critics' optimiser.
         critic_params = list(self.qf.parameters()) + (list(self.feats.parameters()) if args.no_aux else [])
-        self.q_optimizer = torch.optim.Adam(critic_params, lr=args.q_lr)
-        self.actor_optimizer = torch.optim.Adam(list(self.actor.parameters()) + [self.log_alpha], lr=args.policy_lr)
-        self.ofe_optimizer = torch.optim.Adam(self.feats.parameters(), lr=args.ofe_lr) if self.learn_aux else None
+        # fused: one kernel for all tensors of an optimiser, instead of a Python loop over them
+        adam = lambda params, lr: torch.optim.Adam(params, lr=lr, fused=True)
+        self.q_optimizer = adam(critic_params, args.q_lr)
+        self.actor_optimizer = adam(list(self.actor.parameters()) + [self.log_alpha], args.policy_lr)
+        self.ofe_optimizer = adam(self.feats.parameters(), args.ofe_lr) if self.learn_aux else None
+
+        # --compile compiles the same code where Inductor is faster on a CPU: the gradient-free TD targets and
+        # the ReLU-free auxiliary loss. The critics' and actor's losses stay eager: compiled with their
+        # backward passes they ran slower here (benchmark/throughput.py measures it).
+        self.ofe_loss = self.feats.aux_loss if self.learn_aux else None
+        if args.compile:
+            self.critic_targets = compiled(self.critic_targets)
+            self.ofe_loss = compiled(self.ofe_loss) if self.learn_aux else None
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -456,46 +489,57 @@ class Agent:
         """One step on the auxiliary loss, the only loss that trains the OFENet (Algorithm 1, line 6)."""
         obs, act, _, next_obs, _ = batch
         self.feats.train()  # batch statistics here, and only here
-        aux_loss = self.feats.aux_loss(obs, act, next_obs)
+        aux_loss = self.ofe_loss(obs, act, next_obs)
         self.feats.eval()
         self.ofe_optimizer.zero_grad(set_to_none=True)
         aux_loss.backward()
         self.ofe_optimizer.step()
         return aux_loss.detach()
 
-    def update(self, batch):
-        """One SAC step on OFENet features (Algorithm 1, lines 7-10); returns the losses as tensors."""
-        (obs, act, rew, next_obs, term), args, feats = batch, self.args, self.feats
+    @torch.no_grad()
+    def critic_targets(self, obs, act, rew, next_obs, term):
+        """What the critics' update needs without gradients: z_o, z_oa and the soft TD targets."""
+        feats, alpha = self.feats, self.log_alpha.exp()
+        # z_o of both observation batches in one pass: eval-mode BatchNorm treats samples independently
+        z_o, z_o_next = feats.encode_obs(torch.cat([obs, next_obs])).chunk(2)
+        a_next, logp_next = self.actor.sample(z_o_next)
+        z_oa, z_oa_next = feats.encode_action(torch.cat([z_o, z_o_next]), torch.cat([act, a_next])).chunk(2)
+        q_next = self.qf_target(z_oa_next).min(0).values - alpha * logp_next
+        return z_o, z_oa, rew + self.args.gamma * (1 - term) * q_next  # time-outs bootstrap: only terminations stop
+
+    def critic_loss(self, obs, act, rew, next_obs, term):
+        """The soft TD loss of both critics (Algorithm 1, lines 8-10); also returns z_o for the actor."""
+        z_o, z_oa, q_target = self.critic_targets(obs, act, rew, next_obs, term)
+        if self.args.no_aux:  # the critics' loss trains the OFENet, so this is the one pass in train() mode
+            self.feats.train()
+            z_oa = self.feats.encode_obs_action(obs, act)
+            self.feats.eval()
+        return (self.qf(z_oa) - q_target).pow(2).mean(1).sum(), z_o
+
+    def actor_loss(self, z_o):
+        """The actor's loss and the entropy coefficient's; call it with the critics and the OFENet frozen."""
         alpha = self.log_alpha.detach().exp()
-        with torch.no_grad():
-            # z_o of both observation batches in one pass: eval-mode BatchNorm treats samples independently
-            z_o, z_o_next = feats.encode_obs(torch.cat([obs, next_obs])).chunk(2)
-            a_next, logp_next = self.actor.sample(z_o_next)
-            q_next = self.qf_target(feats.encode_action(z_o_next, a_next)).min(0).values - alpha * logp_next
-            q_target = rew + args.gamma * (1 - term) * q_next  # time-outs are not terminations: they bootstrap
-            z_oa = None if args.no_aux else feats.encode_action(z_o, act)
-        if args.no_aux:  # the critics' loss trains the OFENet, so this is the one pass in train() mode
-            feats.train()
-            z_oa = feats.encode_obs_action(obs, act)
-            feats.eval()
-        qf_loss = (self.qf(z_oa) - q_target).pow(2).mean(1).sum()
+        a_pi, logp = self.actor.sample(z_o)
+        q_pi = self.qf(self.feats.encode_action(z_o, a_pi)).min(0).values
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        return (alpha * logp - q_pi).mean(), alpha_loss
+
+    def update(self, batch):
+        """One SAC step on OFENet features: critics first, then the actor; returns the losses as tensors."""
+        qf_loss, z_o = self.critic_loss(*batch)
         self.q_optimizer.zero_grad(set_to_none=True)
         qf_loss.backward()
         self.q_optimizer.step()
 
-        a_pi, logp = self.actor.sample(z_o)
-        with frozen(self.qf, feats):  # the actor's loss needs dQ/da only
-            q_pi = self.qf(feats.encode_action(z_o, a_pi)).min(0).values
-        actor_loss = (alpha * logp - q_pi).mean()
-        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        with frozen(self.qf, self.feats):  # the actor's loss needs dQ/da only, not the weights' gradients
+            actor_loss, alpha_loss = self.actor_loss(z_o)
         self.actor_optimizer.zero_grad(set_to_none=True)
-        (actor_loss + alpha_loss if args.autotune else actor_loss).backward()
+        (actor_loss + alpha_loss if self.args.autotune else actor_loss).backward()
         self.actor_optimizer.step()
 
         with torch.no_grad():
-            for p, p_target in zip(self.qf.parameters(), self.qf_target.parameters()):
-                p_target.lerp_(p, args.tau)
-        return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": alpha}
+            torch._foreach_lerp_(list(self.qf_target.parameters()), list(self.qf.parameters()), self.args.tau)
+        return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": self.log_alpha.detach().exp()}
 
     def modules(self):
         return {"feats": self.feats, "actor": self.actor, "qf": self.qf, "qf_target": self.qf_target}
@@ -781,14 +825,14 @@ def main(args: Args) -> str:
             log_sums, log_count = {}, 0
 
         if step % args.eval_frequency == 0 or step == args.total_timesteps:
+            now = time.time()  # SPS of the training alone: the evaluation comes after
+            sps = (step - step_interval) / (now - t_interval)
             seeds = [seed_for(args.seed, 1, step, i) for i in range(len(eval_envs))]
             returns, lengths = evaluate(agent, eval_envs, seeds)
-            now = time.time()
-            sps = (step - step_interval) / (now - t_interval)
-            progress.update(step_score=float(returns.mean()), wall_time=now - t_start)
+            progress.update(step_score=float(returns.mean()), wall_time=time.time() - t_start)
             row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
                    "length_mean": float(lengths.mean()), "aux_loss": aux_sum.item() / aux_count if aux_count else "",
-                   "sps": sps, "wall_time_s": now - t_start}
+                   "sps": sps, "wall_time_s": progress["wall_time"]}
             evaluations.append(row)
             writer.add_scalar("charts/step_score", row["return_mean"], step)
             writer.add_scalar("charts/SPS", sps, step)
