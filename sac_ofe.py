@@ -431,6 +431,11 @@ class ReplayBuffer:
         obs, act, rew, next_obs, term = self.data[idx].split(self.splits, dim=1)
         return obs, act, rew.squeeze(1), next_obs, term.squeeze(1)
 
+    def target_variance(self, target_dim: int) -> float:
+        """Mean variance of the auxiliary target (next_obs[:target_dim]) over the stored transitions."""
+        start = sum(self.splits[:3])
+        return self.data[: self.size, start:start + target_dim].var(0).mean().item()
+
     def state_dict(self):
         return {"data": self.data[: self.size].cpu(), "ptr": self.ptr}
 
@@ -561,6 +566,30 @@ class Agent:
             o.load_state_dict(state["optimizers"][k])
 
 
+class RunningMeans:
+    """Sums of loss tensors between two reports: adding never waits for the device, pop() does, once."""
+
+    def __init__(self):
+        self.sums, self.counts = {}, {}
+
+    def add(self, values: dict):
+        for k, v in values.items():
+            self.sums[k] = self.sums[k] + v if k in self.sums else v.detach().clone()
+            self.counts[k] = self.counts.get(k, 0) + 1
+
+    def pop(self) -> dict:
+        means = {k: v.item() / self.counts[k] for k, v in self.sums.items()}
+        self.sums, self.counts = {}, {}
+        return means
+
+    def state_dict(self):
+        return {"sums": {k: v.item() for k, v in self.sums.items()}, "counts": dict(self.counts)}
+
+    def load_state_dict(self, state, device):
+        self.sums = {k: torch.tensor(v, device=device) for k, v in state["sums"].items()}
+        self.counts = dict(state["counts"])
+
+
 def evaluate(agent: Agent, envs: list, seeds: list):
     """Returns and lengths of one episode per env with the deterministic policy, all envs stepped together."""
     obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
@@ -599,8 +628,18 @@ def atomic_write(path: str, write):
     os.replace(tmp, path)
 
 
-def prepare_run_dir(args: Args) -> str:
+def prepare_run_dir(args: Args, needed_bytes: int) -> str:
+    """Check the run directory (results of another run, free disk) before anything in it is replaced."""
     run_dir = args.output_dir or f"runs/{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    existing = os.path.abspath(run_dir)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        fail(f"cannot create the output directory {run_dir}: {existing} is a file")
+    free = shutil.disk_usage(existing).free
+    if free < needed_bytes:
+        fail(f"{run_dir} has {free / 2**30:.1f} GiB free, less than a checkpoint needs ({needed_bytes / 2**30:.1f} GiB)"
+             "; free space, lower --buffer-size, or pass --checkpoint-frequency 0")
     if args.resume:
         if not args.output_dir:
             fail("--resume needs the --output-dir of the run to continue")
@@ -745,20 +784,25 @@ def main(args: Args) -> str:
     device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
 
     agent = Agent(args, obs_dim, act_dim, env.action_space.low, env.action_space.high, target_dim, device)
-    rb = ReplayBuffer(min(args.buffer_size, args.total_timesteps), obs_dim, act_dim, device)
-    run_dir = prepare_run_dir(args)
+    rows = min(args.buffer_size, args.total_timesteps)
+    try:
+        rb = ReplayBuffer(rows, obs_dim, act_dim, device)
+    except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
+        size = checkpoint_bytes(args, obs_dim, act_dim) / 2**30
+        fail(f"no memory for a replay buffer of {rows} transitions ({size:.0f} GiB on {device}); lower --buffer-size")
+    run_dir = prepare_run_dir(args, checkpoint_bytes(args, obs_dim, act_dim) if args.checkpoint_frequency else 0)
     ckpt_path = os.path.join(run_dir, "checkpoint.pt")
-    if args.checkpoint_frequency and shutil.disk_usage(run_dir).free < checkpoint_bytes(args, obs_dim, act_dim):
-        fail(f"{run_dir} has {shutil.disk_usage(run_dir).free / 2**30:.1f} GiB free, less than one checkpoint needs "
-             f"({checkpoint_bytes(args, obs_dim, act_dim) / 2**30:.1f} GiB); free space or lower --buffer-size")
 
-    progress = {"step": 0, "episode": 0, "wall_time": 0.0, "step_score": float("nan")}
+    progress = {"step": 0, "episode": 0, "wall_time": 0.0}
+    log_means, eval_means = RunningMeans(), RunningMeans()  # losses for TensorBoard, aux loss for the CSV
     if args.resume:
         state = load_checkpoint(ckpt_path, args)
         agent.load_state_dict(state["agent"])
         rb.load_state_dict(state["replay"])
         restore_rng(state["rng"])
         progress = {k: state[k] for k in progress}
+        log_means.load_state_dict(state["log_means"], device)
+        eval_means.load_state_dict(state["eval_means"], device)
     else:
         with open(os.path.join(run_dir, "config.json"), "w") as f:
             json.dump(run_config(args, agent, env, target_dim, device), f, indent=2)
@@ -778,8 +822,6 @@ def main(args: Args) -> str:
     print(f"{run_dir}: {args.env_id}, {'OFENet ' + args.ofe_block if agent.use_ofe else 'raw observations'}, "
           f"z_o {agent.feats.dim_z_o}-d, z_oa {agent.feats.dim_z_oa}-d, {device}", flush=True)
 
-    zero = torch.zeros((), device=device)
-    log_sums, log_count, aux_sum, aux_count = {}, 0, zero, 0
     t_start, t_interval, step_interval = time.time() - progress["wall_time"], time.time(), progress["step"]
     next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency \
         if args.checkpoint_frequency else None
@@ -806,15 +848,13 @@ def main(args: Args) -> str:
                   f"{losses[-1].item():.4g} in {time.time() - t0:.0f} s", flush=True)
         if step > args.learning_starts:
             if agent.learn_aux and not args.freeze_ofe:
-                aux = agent.aux_update(rb.sample(args.ofe_batch_size))
-                aux_sum, aux_count = aux_sum + aux, aux_count + 1
-                log_sums["aux_loss"] = log_sums.get("aux_loss", zero) + aux
-            for k, v in agent.update(rb.sample(args.batch_size)).items():
-                log_sums[k] = log_sums.get(k, zero) + v
-            log_count += 1
+                aux = {"aux_loss": agent.aux_update(rb.sample(args.ofe_batch_size))}
+                log_means.add(aux)
+                eval_means.add(aux)
+            log_means.add(agent.update(rb.sample(args.batch_size)))
 
-        if step % args.log_frequency == 0 and log_count:
-            means = {k: v.item() / log_count for k, v in log_sums.items()}  # the one host sync of the interval
+        if step % args.log_frequency == 0 and log_means.counts:
+            means = log_means.pop()  # the one host sync of the interval
             bad = [k for k, v in means.items() if not math.isfinite(v)]
             if bad:
                 kept = f"the last good checkpoint is kept in {ckpt_path}" if os.path.exists(ckpt_path) else \
@@ -822,25 +862,28 @@ def main(args: Args) -> str:
                 fail(f"non-finite {', '.join(bad)} between steps {step - args.log_frequency} and {step}; {kept}")
             for k, v in means.items():
                 writer.add_scalar(f"losses/{k}", v, step)
-            log_sums, log_count = {}, 0
 
         if step % args.eval_frequency == 0 or step == args.total_timesteps:
             now = time.time()  # SPS of the training alone: the evaluation comes after
             sps = (step - step_interval) / (now - t_interval)
             seeds = [seed_for(args.seed, 1, step, i) for i in range(len(eval_envs))]
             returns, lengths = evaluate(agent, eval_envs, seeds)
-            progress.update(step_score=float(returns.mean()), wall_time=time.time() - t_start)
+            aux_loss = eval_means.pop().get("aux_loss", "")
             row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-                   "length_mean": float(lengths.mean()), "aux_loss": aux_sum.item() / aux_count if aux_count else "",
-                   "sps": sps, "wall_time_s": progress["wall_time"]}
+                   "length_mean": float(lengths.mean()), "aux_loss": aux_loss, "sps": sps,
+                   "wall_time_s": time.time() - t_start}
             evaluations.append(row)
             writer.add_scalar("charts/step_score", row["return_mean"], step)
             writer.add_scalar("charts/SPS", sps, step)
             eta = (args.total_timesteps - step) / max(sps, 1e-9)
-            aux_text = f" | aux loss {row['aux_loss']:.4g}" if aux_count else ""
+            aux_text = ""
+            if aux_loss != "":  # a working OFENet explains most of its target's variance
+                target_var = rb.target_variance(target_dim)
+                writer.add_scalar("losses/aux_target_var", target_var, step)
+                aux_text = f" | aux loss {row['aux_loss']:.4g} (target variance {target_var:.4g})"
             print(f"step {step}/{args.total_timesteps} | {sps:.0f} SPS | step score {row['return_mean']:.1f}"
                   f"{aux_text} | ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}", flush=True)
-            aux_sum, aux_count, t_interval, step_interval = zero, 0, time.time(), step
+            t_interval, step_interval = time.time(), step
 
         if terminated or truncated:
             writer.add_scalar("charts/episodic_return", info["episode"]["r"], step)
@@ -849,7 +892,8 @@ def main(args: Args) -> str:
             # Checkpoints fall on episode boundaries: the next episode's reset is seeded, so no env state is lost.
             if next_checkpoint and step >= next_checkpoint and step < args.total_timesteps:
                 progress.update(step=step, wall_time=time.time() - t_start)
-                save_checkpoint(ckpt_path, agent, rb, progress, args)
+                save_checkpoint(ckpt_path, agent, rb, {**progress, "log_means": log_means.state_dict(),
+                                                       "eval_means": eval_means.state_dict()}, args)
                 next_checkpoint += args.checkpoint_frequency
             obs = reset()
 
