@@ -139,7 +139,7 @@ def make_env(env_id: str, env_kwargs: dict) -> gym.Env:
     except (TypeError, ValueError) as e:
         fail(f"bad --env-kwargs for {env_id}: {e}")
     if not isinstance(env.action_space, gym.spaces.Box):
-        fail(f"{env_id} has a {type(env.action_space).__name__} action space; SAC needs a continuous (Box) one")
+        fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
     if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
         fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
     return gym.wrappers.RecordEpisodeStatistics(env)
@@ -310,18 +310,19 @@ def count_params(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters()) + buffers
 
 
-def same_params_width(obs_dim: int, act_dim: int, phi_o_params: int, dim_z_o: int, hidden: int) -> int:
-    """Widest raw actor with no more parameters than phi_o plus the OFE actor (401 for Ant's 111-d obs).
+def same_params_widths(obs_dim: int, act_dim: int, phi_o_params: int, dim_z_o: int, hidden: tuple) -> tuple:
+    """Hidden widths of a raw actor with as many parameters as phi_o plus the OFE actor, at most (401 for Ant's 111-d
+    observation and SAC's 256-256), keeping the widths' ratio. Counted as the paper's appendix table counts them:
+    the hidden layers and one output layer of act_dim units."""
+    def actor_params(in_dim, widths):
+        sizes = (in_dim, *widths, act_dim)
+        return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
 
-    Counted as the paper's appendix table counts them: two hidden layers and one output layer of act_dim.
-    """
-    def actor_params(in_dim, h):
-        return (in_dim + 1) * h + (h + 1) * h + (h + 1) * act_dim
-
-    budget, width = phi_o_params + actor_params(dim_z_o, hidden), hidden
-    while actor_params(obs_dim, width + 1) <= budget:
-        width += 1
-    return width
+    budget, first = phi_o_params + actor_params(dim_z_o, hidden), hidden[0]
+    scaled = lambda w: tuple(round(w * h / hidden[0]) for h in hidden)
+    while actor_params(obs_dim, scaled(first + 1)) <= budget:
+        first += 1
+    return scaled(first)
 
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -358,14 +359,14 @@ class Actor(nn.Module):
 
 
 class TwinQ(nn.Module):
-    """SAC's two Q networks in stacked weights: one matmul per layer evaluates both."""
+    """Two Q networks in stacked weights: one matmul per layer evaluates both."""
 
-    def __init__(self, in_dim: int, hidden: int):
+    def __init__(self, in_dim: int, hidden: tuple):
         super().__init__()
-        self.hidden = hidden
-        self.fc1 = nn.Linear(in_dim, 2 * hidden)  # both first layers side by side: they read the same input
-        self.w2, self.b2 = nn.Parameter(torch.empty(2, hidden, hidden)), nn.Parameter(torch.empty(2, 1, hidden))
-        self.w3, self.b3 = nn.Parameter(torch.empty(2, hidden, 1)), nn.Parameter(torch.empty(2, 1, 1))
+        (h1, h2), self.h1 = hidden, hidden[0]
+        self.fc1 = nn.Linear(in_dim, 2 * h1)  # both first layers side by side: they read the same input
+        self.w2, self.b2 = nn.Parameter(torch.empty(2, h1, h2)), nn.Parameter(torch.empty(2, 1, h2))
+        self.w3, self.b3 = nn.Parameter(torch.empty(2, h2, 1)), nn.Parameter(torch.empty(2, 1, 1))
         for w, b in ((self.w2, self.b2), (self.w3, self.b3)):  # nn.Linear's default initialisation
             bound = 1 / math.sqrt(w.shape[1])
             nn.init.uniform_(w, -bound, bound)
@@ -373,7 +374,7 @@ class TwinQ(nn.Module):
 
     def forward(self, z_oa):
         """Q1 and Q2, shape (2, batch)."""
-        h = F.relu(self.fc1(z_oa)).view(-1, 2, self.hidden).transpose(0, 1)
+        h = F.relu(self.fc1(z_oa)).view(-1, 2, self.h1).transpose(0, 1)
         h = F.relu(torch.baddbmm(self.b2, h, self.w2))
         return torch.baddbmm(self.b3, h, self.w3).squeeze(-1)
 
@@ -451,7 +452,7 @@ class Agent:
         self.args, self.device = args, device
         self.use_ofe = not (args.no_ofe or args.same_params)
         self.learn_aux = self.use_ofe and not args.no_aux  # the OFENet learns its auxiliary task
-        hidden = args.hidden_dim
+        hidden = (args.hidden_dim, args.hidden_dim)
         if self.use_ofe:
             self.feats = OFENet(obs_dim, act_dim, 0 if args.no_aux else target_dim, args.ofe_layers, args.ofe_units,
                                 args.ofe_activation, args.ofe_block, batchnorm=not args.no_bn).to(device)
@@ -460,9 +461,9 @@ class Agent:
             if args.same_params:
                 ofe = OFENet(obs_dim, act_dim, target_dim, args.ofe_layers, args.ofe_units, args.ofe_activation,
                              args.ofe_block, batchnorm=not args.no_bn)
-                hidden = same_params_width(obs_dim, act_dim, count_params(ofe.phi_o), ofe.dim_z_o, hidden)
-        self.hidden_dim = hidden
-        self.actor = Actor(self.feats.dim_z_o, act_dim, hidden, action_low, action_high).to(device)
+                hidden = same_params_widths(obs_dim, act_dim, count_params(ofe.phi_o), ofe.dim_z_o, hidden)
+        self.hidden_dims = hidden
+        self.actor = Actor(self.feats.dim_z_o, act_dim, hidden[0], action_low, action_high).to(device)
         self.qf = TwinQ(self.feats.dim_z_oa, hidden).to(device)
         self.qf_target = copy.deepcopy(self.qf).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(args.alpha), device=device, requires_grad=args.autotune)
@@ -728,7 +729,7 @@ def run_config(args: Args, agent: Agent, env: gym.Env, target_dim: int, device) 
         "args": asdict(args), "command": sys.argv, "git_commit": commit, "device": str(device),
         "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
         "target_dim": target_dim if agent.learn_aux else None, "dim_z_o": agent.feats.dim_z_o,
-        "dim_z_oa": agent.feats.dim_z_oa, "hidden_dim": agent.hidden_dim, "parameters": params,
+        "dim_z_oa": agent.feats.dim_z_oa, "hidden_dims": agent.hidden_dims, "parameters": params,
         "checkpoint_bytes_when_full": checkpoint_bytes(args, env.observation_space.shape[0], env.action_space.shape[0]),
         "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "gymnasium": gym.__version__,
                      "mujoco": mujoco.__version__, "numpy": np.__version__},
@@ -898,7 +899,7 @@ def main(args: Args) -> str:
             obs = reset()
 
     model = {"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "target_dim": target_dim,
-             "hidden_dim": agent.hidden_dim, **{k: m.state_dict() for k, m in agent.modules().items()}}
+             "hidden_dims": agent.hidden_dims, **{k: m.state_dict() for k, m in agent.modules().items()}}
     atomic_write(os.path.join(run_dir, "model.pt"), lambda f: torch.save(model, f))
     writer.close()
     env.close()

@@ -1,6 +1,7 @@
 """Helpers shared by the tests: run a script as a person would, read what it wrote."""
 
 import csv
+import importlib
 import json
 import os
 import subprocess
@@ -15,6 +16,11 @@ sys.path.insert(0, ROOT)
 TINY = ["--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps", "20", "--batch-size", "64",
         "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2", "--log-frequency", "50",
         "--checkpoint-frequency", "0", "--threads", "1"]
+
+
+def load_script(script):
+    """Import a top-level script as a module (its main() does not run)."""
+    return importlib.import_module(script[: -len(".py")])
 
 
 def run_script(script, *args, timeout=300, check=True):

@@ -22,9 +22,10 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-def test_bad_input_gives_one_clear_line(tmp_path, case):
+@pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py"])
+def test_bad_input_gives_one_clear_line(tmp_path, script, case):
     flags, expected = BAD[case]
-    proc = run_script("sac_ofe.py", "--output-dir", tmp_path / "run", *TINY, *flags, check=False)
+    proc = run_script(script, "--output-dir", tmp_path / "run", *TINY, *flags, check=False)
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr
     # Gymnasium's own deprecation warning for v4 tasks may precede it; the error itself is one line.

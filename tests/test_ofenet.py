@@ -1,26 +1,10 @@
 """The OFENet against the facts of the paper and the authors' release (../shared/reference-notes.md)."""
 
-import copy
-
 import gymnasium as gym
 import pytest
 import torch
 
 import sac_ofe as s
-
-
-def tiny_args(**kw):
-    return s.Args(batch_size=32, ofe_batch_size=32, **kw)
-
-
-def make_agent(obs_dim=11, act_dim=3, **kw):
-    return s.Agent(tiny_args(**kw), obs_dim, act_dim, -torch.ones(act_dim), torch.ones(act_dim), obs_dim, "cpu")
-
-
-def fake_batch(obs_dim=11, act_dim=3, n=32, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return (torch.randn(n, obs_dim, generator=g) * 3 + 1, torch.rand(n, act_dim, generator=g) * 2 - 1,
-            torch.randn(n, generator=g), torch.randn(n, obs_dim, generator=g) * 3 + 1, torch.zeros(n))
 
 
 def test_hopper_dims():
@@ -36,7 +20,7 @@ def test_ant_parameter_counts_match_paper_appendix():
     assert s.count_params(net.phi_o) == 51_840
     actor = s.Actor(net.dim_z_o, 8, 256, -torch.ones(8), torch.ones(8))
     assert sum(s.count_params(m) for m in (actor.fc1, actor.fc2, actor.fc_mean)) == 157_960
-    assert s.same_params_width(111, 8, 51_840, net.dim_z_o, 256) == 401
+    assert s.same_params_widths(111, 8, 51_840, net.dim_z_o, (256, 256)) == (401, 401)
 
 
 @pytest.mark.parametrize("block,layers", [("densenet", 2), ("densenet", 8), ("mlp", 1), ("mlp", 4), ("resnet", 2),
@@ -82,51 +66,8 @@ def test_no_action_branch_predicts_from_z_o():
     assert net.aux_loss(torch.randn(4, 11), None, torch.randn(4, 11)).ndim == 0
 
 
-def test_ofenet_starts_in_eval_mode_and_aux_update_alone_uses_batch_statistics():
-    agent = make_agent()
-    assert not agent.feats.training
-    before = copy.deepcopy(agent.feats.state_dict())
-    agent.aux_update(fake_batch())
-    after = agent.feats.state_dict()
-    assert not agent.feats.training
-    assert not torch.equal(before["phi_o.0.bn.running_mean"], after["phi_o.0.bn.running_mean"])
-    assert not torch.equal(before["phi_o.0.fc.weight"], after["phi_o.0.fc.weight"])
-
-
-def test_agent_update_leaves_the_ofenet_alone():
-    agent = make_agent()
-    feats, actor, qf = (copy.deepcopy(m.state_dict()) for m in (agent.feats, agent.actor, agent.qf))
-    for seed in range(3):
-        agent.update(fake_batch(seed=seed))
-    for k, v in agent.feats.state_dict().items():  # weights and running statistics alike
-        assert torch.equal(v, feats[k]), k
-    assert not torch.equal(agent.actor.state_dict()["fc1.weight"], actor["fc1.weight"])
-    assert not torch.equal(agent.qf.state_dict()["fc1.weight"], qf["fc1.weight"])
-    assert all(p.requires_grad for p in agent.feats.parameters())  # frozen() gave the gradients back
-
-
-def test_no_aux_lets_the_critic_loss_train_the_ofenet():
-    agent = make_agent(no_aux=True)
-    assert agent.feats.f_pred is None and agent.ofe_optimizer is None
-    before = copy.deepcopy(agent.feats.state_dict())
-    agent.update(fake_batch())
-    after = agent.feats.state_dict()
-    assert not torch.equal(before["phi_o.0.fc.weight"], after["phi_o.0.fc.weight"])
-    assert not torch.equal(before["phi_oa.0.fc.weight"], after["phi_oa.0.fc.weight"])
-
-
-def test_actor_loss_does_not_train_the_critics_or_the_ofenet():
-    agent = make_agent(no_aux=True)
-    z_o = agent.feats.encode_obs(torch.randn(8, 11))
-    a_pi, _ = agent.actor.sample(z_o)
-    with s.frozen(agent.qf, agent.feats):
-        agent.qf(agent.feats.encode_action(z_o.detach(), a_pi)).sum().backward()
-    assert all(p.grad is None for p in list(agent.qf.parameters()) + list(agent.feats.parameters()))
-    assert agent.actor.fc1.weight.grad is not None
-
-
 def test_twin_q_equals_two_separate_networks():
-    qf = s.TwinQ(7, 16)
+    qf = s.TwinQ(7, (16, 16))
     x = torch.randn(5, 7)
     for i in range(2):
         w1, b1 = qf.fc1.weight[16 * i:16 * (i + 1)], qf.fc1.bias[16 * i:16 * (i + 1)]

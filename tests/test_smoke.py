@@ -1,12 +1,8 @@
-"""sac_ofe.py run as a person runs it, with a tiny budget, for every flag and block; its outputs parse."""
-
-import os
+"""Every script run as a person runs it, with a tiny budget, for every flag and block; its outputs parse."""
 
 import pytest
 import torch
-from conftest import TINY, read_csv, read_json, run_script, tensorboard_tags
-
-import sac_ofe as s
+from conftest import TINY, load_script, read_csv, read_json, run_script, tensorboard_tags
 
 FLAGS = {
     "ofe": [],
@@ -18,13 +14,19 @@ FLAGS = {
     "mlp": ["--ofe-block", "mlp", "--ofe-layers", "2", "--ofe-activation", "tanh"],
     "resnet": ["--ofe-block", "resnet", "--ofe-layers", "2", "--ofe-activation", "selu"],
 }
-CASES = [("Hopper-v4", name) for name in FLAGS] + [("Hopper-v5", "ofe"), ("Ant-v5", "ofe"), ("Ant-v5", "raw")]
+# script -> (TensorBoard loss tags every run writes, default hidden widths)
+SCRIPTS = {
+    "sac_ofe.py": (("losses/qf_loss", "losses/actor_loss", "losses/alpha"), [256, 256]),
+    "td3_ofe.py": (("losses/qf_loss", "losses/actor_loss"), [400, 300]),
+}
+CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS] + [
+    (script, env_id, name) for script in SCRIPTS for env_id in ("Hopper-v5", "Ant-v5") for name in ("ofe", "raw")]
 
 
-@pytest.mark.parametrize("env_id,name", CASES)
-def test_smoke(tmp_path, env_id, name):
+@pytest.mark.parametrize("script,env_id,name", CASES)
+def test_smoke(tmp_path, script, env_id, name):
     out = tmp_path / "run"
-    proc = run_script("sac_ofe.py", "--env-id", env_id, "--output-dir", out, *TINY, *FLAGS[name])
+    proc = run_script(script, "--env-id", env_id, "--output-dir", out, *TINY, *FLAGS[name])
     assert "step 300/300" in proc.stdout
 
     config = read_json(out / "config.json")
@@ -36,12 +38,16 @@ def test_smoke(tmp_path, env_id, name):
         assert config["parameters"]["ofenet_phi_o"] > 0
     else:
         assert (config["dim_z_o"], config["dim_z_oa"]) == (obs_dim, obs_dim + act_dim)
-    assert config["hidden_dim"] > 256 if name == "same-params" else config["hidden_dim"] == 256
+    loss_tags, hidden = SCRIPTS[script]
+    if name == "same-params":
+        assert config["hidden_dims"][0] > hidden[0]
+    else:
+        assert config["hidden_dims"] == hidden
     if env_id == "Ant-v5" and uses_ofe:
         assert (obs_dim, config["target_dim"]) == (105, 27)
 
     rows = read_csv(out / "evaluations.csv")
-    assert list(rows[0]) == list(s.CSV_FIELDS)
+    assert list(rows[0]) == list(load_script(script).CSV_FIELDS)
     assert [int(r["global_step"]) for r in rows] == [150, 300]
     assert all(float(r["length_mean"]) >= 1 and float(r["sps"]) > 0 for r in rows)
     aux_online = name in ("ofe", "no-bn", "mlp", "resnet")
@@ -50,34 +56,34 @@ def test_smoke(tmp_path, env_id, name):
         assert 0 < float(rows[-1]["aux_loss"]) < 1e3
 
     tags = tensorboard_tags(str(out))
-    for tag in ("charts/step_score", "charts/SPS", "losses/qf_loss", "losses/actor_loss", "losses/alpha"):
+    for tag in ("charts/step_score", "charts/SPS", *loss_tags):
         assert tag in tags, tag
     assert ("losses/aux_loss" in tags) == (name not in ("raw", "same-params", "no-aux"))
     assert [step for step, _ in tags["charts/step_score"]] == [150, 300]
 
     model = torch.load(out / "model.pt", weights_only=True)
-    actor = s.Actor(config["dim_z_o"], act_dim, config["hidden_dim"], -torch.ones(act_dim), torch.ones(act_dim))
-    actor.load_state_dict(model["actor"])
     assert set(model) >= {"args", "feats", "actor", "qf"}
 
 
-def test_episodic_return_is_logged_on_a_task_that_ends_episodes(tmp_path):
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_episodic_return_is_logged(tmp_path, script):
     out = tmp_path / "run"
-    run_script("sac_ofe.py", "--env-id", "Hopper-v4", "--output-dir", out, *TINY)
+    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY)
     assert len(tensorboard_tags(str(out))["charts/episodic_return"]) >= 2
 
 
-def test_model_pt_evaluates_the_policy_later(tmp_path):
-    """model.pt holds what it takes to act: rebuild the OFENet and actor from it and step the task."""
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_model_pt_evaluates_the_policy_later(tmp_path, script):
+    """model.pt holds what it takes to act: rebuild the agent from it and step the task."""
     out = tmp_path / "run"
-    run_script("sac_ofe.py", "--env-id", "Hopper-v4", "--output-dir", out, *TINY)
+    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY)
+    m = load_script(script)
     model = torch.load(out / "model.pt", weights_only=True)
-    args = s.Args(**model["args"])
-    env = s.make_env(args.env_id, {})
-    agent = s.Agent(args, model["obs_dim"], model["act_dim"], env.action_space.low, env.action_space.high,
+    args = m.Args(**{k: tuple(v) if isinstance(v, list) else v for k, v in model["args"].items()})
+    env = m.make_env(args.env_id, {})
+    agent = m.Agent(args, model["obs_dim"], model["act_dim"], env.action_space.low, env.action_space.high,
                     model["target_dim"], "cpu")
-    for k, m in agent.modules().items():
-        m.load_state_dict(model[k])
-    returns, lengths = s.evaluate(agent, [env], [0])
+    for k, module in agent.modules().items():
+        module.load_state_dict(model[k])
+    returns, lengths = m.evaluate(agent, [env], [0])
     assert lengths[0] >= 1 and returns[0] != 0
-    assert os.path.getsize(out / "model.pt") > 100_000

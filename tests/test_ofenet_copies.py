@@ -1,0 +1,26 @@
+"""The OFENet block appears in several scripts by design; every copy must be the same text."""
+
+import glob
+import os
+
+from conftest import ROOT
+
+START, END = "# ======== OFENet: shared by every script", "# ======== end of the shared OFENet block"
+EXPECTED = {"sac_ofe.py", "td3_ofe.py"}  # scripts that must carry the block; the test fails if one loses it
+
+
+def block(path):
+    src = open(path).read()
+    if START not in src:
+        return None
+    return src[src.index(START):src.index(END)]
+
+
+def test_every_copy_of_the_ofenet_block_is_identical():
+    blocks = {os.path.basename(p): block(p) for p in glob.glob(os.path.join(ROOT, "*.py"))}
+    blocks = {k: v for k, v in blocks.items() if v is not None}
+    assert EXPECTED <= set(blocks), f"missing the OFENet block: {EXPECTED - set(blocks)}"
+    reference = blocks["sac_ofe.py"]
+    assert "class OFENet" in reference and "def aux_loss" in reference
+    differing = sorted(name for name, text in blocks.items() if text != reference)
+    assert not differing, f"OFENet block differs from sac_ofe.py's in: {differing}"
