@@ -130,7 +130,7 @@ class Args:
 
 def fail(message: str):
     """Bad input or an unrecoverable fault: one line on stderr, exit status 1."""
-    raise SystemExit(f"{os.path.basename(sys.argv[0]) or 'sac_ofe.py'}: error: {message}")
+    raise SystemExit(f"{os.path.basename(__file__)}: error: {message}")
 
 
 def make_env(env_id: str, env_kwargs: dict) -> gym.Env:

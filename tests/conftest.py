@@ -13,9 +13,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 # A few hundred steps: enough to pass through every phase (random actions, pre-training, learning, evaluation).
-TINY = ["--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps", "20", "--batch-size", "64",
-        "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2", "--log-frequency", "50",
-        "--checkpoint-frequency", "0", "--threads", "1"]
+COMMON = ["--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps", "20",
+          "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2", "--checkpoint-frequency", "0",
+          "--threads", "1"]
+TINY_ARGS = {
+    "sac_ofe.py": COMMON + ["--batch-size", "64", "--log-frequency", "50"],
+    "td3_ofe.py": COMMON + ["--batch-size", "64", "--log-frequency", "50"],
+    "ppo_ofe.py": COMMON + ["--horizon", "100", "--minibatch-size", "32", "--update-epochs", "2"],
+}
+TINY = TINY_ARGS["sac_ofe.py"]
 
 
 def load_script(script):

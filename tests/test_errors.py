@@ -1,7 +1,7 @@
 """Bad input: one clear line on stderr, a non-zero exit, no traceback, and nothing earlier lost."""
 
 import pytest
-from conftest import TINY, run_script
+from conftest import TINY_ARGS, run_script
 
 BAD = {
     "unknown env": (["--env-id", "Hoper-v4"], "Did you mean: `Hopper`"),
@@ -22,10 +22,10 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-@pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py"])
+@pytest.mark.parametrize("script", sorted(TINY_ARGS))
 def test_bad_input_gives_one_clear_line(tmp_path, script, case):
     flags, expected = BAD[case]
-    proc = run_script(script, "--output-dir", tmp_path / "run", *TINY, *flags, check=False)
+    proc = run_script(script, "--output-dir", tmp_path / "run", *TINY_ARGS[script], *flags, check=False)
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr
     # Gymnasium's own deprecation warning for v4 tasks may precede it; the error itself is one line.

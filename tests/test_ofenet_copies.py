@@ -6,7 +6,8 @@ import os
 from conftest import ROOT
 
 START, END = "# ======== OFENet: shared by every script", "# ======== end of the shared OFENet block"
-EXPECTED = {"sac_ofe.py", "td3_ofe.py"}  # scripts that must carry the block; the test fails if one loses it
+# The scripts that must carry the block: the test fails if one loses it.
+EXPECTED = {"sac_ofe.py", "td3_ofe.py", "ppo_ofe.py"}
 
 
 def block(path):

@@ -8,14 +8,24 @@ import time
 from unittest import mock
 
 import pytest
-from conftest import ROOT, read_csv, run_script, tensorboard_tags
+import torch
+from conftest import ROOT, load_script, read_csv, run_script, tensorboard_tags
 
-import sac_ofe as s
-
-RUN = ["--env-id", "Hopper-v4", "--total-timesteps", "1200", "--learning-starts", "200", "--ofe-pretrain-steps", "20",
-       "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2",
-       "--log-frequency", "100", "--threads", "1"]
+OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "1200", "--learning-starts", "200",
+              "--ofe-pretrain-steps", "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200",
+              "--eval-episodes", "2", "--log-frequency", "100", "--threads", "1"]
+RUNS = {  # 1,200 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint comes soon after
+    "sac_ofe.py": OFF_POLICY,
+    "td3_ofe.py": OFF_POLICY,
+    "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "1200", "--learning-starts", "200",
+                   "--ofe-pretrain-steps", "20", "--horizon", "200", "--minibatch-size", "64", "--update-epochs", "2",
+                   "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1"],
+}
+RUNS["ml_sac.py"] = [a.replace("--ofe-", "--ml-") for a in OFF_POLICY]
+HUGE_LR = {"sac_ofe.py": "--q-lr", "td3_ofe.py": "--learning-rate", "ppo_ofe.py": "--learning-rate",
+           "ml_sac.py": "--q-lr"}
 RESULTS = ("return_mean", "return_std", "length_mean", "aux_loss")
+scripts = pytest.mark.parametrize("script", sorted(RUNS))
 
 
 def results(run_dir):
@@ -23,18 +33,19 @@ def results(run_dir):
     return [(int(r["global_step"]), *(r[k] for k in RESULTS)) for r in rows]
 
 
-def test_same_seed_gives_the_same_evaluations(tmp_path):
+@scripts
+def test_same_seed_gives_the_same_evaluations(tmp_path, script):
     a, b = tmp_path / "a", tmp_path / "b"
     for out in (a, b):
-        run_script("sac_ofe.py", *RUN, "--checkpoint-frequency", "0", "--output-dir", out)
+        run_script(script, *RUNS[script], "--checkpoint-frequency", "0", "--output-dir", out)
     assert results(a) == results(b)
     assert len(results(a)) == 6 and results(a)[-1][4] != ""  # aux_loss is part of what must match
 
 
-def kill_after_first_checkpoint(out, *flags):
+def kill_after_first_checkpoint(script, out, *flags):
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
-    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "sac_ofe.py"), *RUN, *flags, "--output-dir", str(out)],
-                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = [sys.executable, os.path.join(ROOT, script), *RUNS[script], *flags, "--output-dir", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 240
     while not (out / "checkpoint.pt").exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.02)
@@ -43,12 +54,13 @@ def kill_after_first_checkpoint(out, *flags):
     assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
 
 
-def test_resume_after_sigkill_continues_exactly(tmp_path):
+@scripts
+def test_resume_after_sigkill_continues_exactly(tmp_path, script):
     reference, killed = tmp_path / "reference", tmp_path / "killed"
-    run_script("sac_ofe.py", *RUN, "--checkpoint-frequency", "300", "--output-dir", reference)
-    kill_after_first_checkpoint(killed, "--checkpoint-frequency", "300")
+    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", reference)
+    kill_after_first_checkpoint(script, killed, "--checkpoint-frequency", "300")
     assert len(results(killed)) < 6  # it was interrupted
-    run_script("sac_ofe.py", *RUN, "--checkpoint-frequency", "300", "--output-dir", killed, "--resume")
+    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", killed, "--resume")
 
     steps = [r[0] for r in results(killed)]
     assert steps == [200, 400, 600, 800, 1000, 1200]  # every evaluation exactly once, in order
@@ -57,59 +69,67 @@ def test_resume_after_sigkill_continues_exactly(tmp_path):
     assert tb_steps == steps  # TensorBoard hides what the killed run logged past its checkpoint
 
 
-def test_resume_extends_a_run_but_refuses_other_settings(tmp_path):
+@scripts
+def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
     out = tmp_path / "run"
-    kill_after_first_checkpoint(out, "--checkpoint-frequency", "300")
-    proc = run_script("sac_ofe.py", *RUN, "--checkpoint-frequency", "300", "--output-dir", out, "--resume",
-                      "--seed", "2", check=False)
+    kill_after_first_checkpoint(script, out, "--checkpoint-frequency", "300")
+    resume = [*RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume"]
+    proc = run_script(script, *resume, "--seed", "2", check=False)
     assert proc.returncode != 0 and "--seed" in proc.stderr and "Traceback" not in proc.stderr
-    run_script("sac_ofe.py", *RUN, "--checkpoint-frequency", "300", "--output-dir", out, "--resume",
-               "--total-timesteps", "1400")
+    run_script(script, *resume, "--total-timesteps", "1400")
     assert results(out)[-1][0] == 1400
 
 
-def test_existing_results_are_refused_unless_resumed_or_overwritten(tmp_path):
+@scripts
+def test_existing_results_are_refused_unless_resumed_or_overwritten(tmp_path, script):
     out = tmp_path / "run"
-    tiny = [*RUN[:2], "--total-timesteps", "250", *RUN[4:], "--checkpoint-frequency", "0", "--output-dir", out]
-    run_script("sac_ofe.py", *tiny)
+    run = RUNS[script]
+    tiny = [*run[:2], "--total-timesteps", "250", *run[4:], "--checkpoint-frequency", "0", "--output-dir", out]
+    run_script(script, *tiny)
     before = (out / "evaluations.csv").read_text()
-    proc = run_script("sac_ofe.py", *tiny, check=False)
+    proc = run_script(script, *tiny, check=False)
     assert proc.returncode != 0 and "another run's results" in proc.stderr
     assert (out / "evaluations.csv").read_text() == before  # nothing lost
-    run_script("sac_ofe.py", *tiny, "--overwrite")
+    run_script(script, *tiny, "--overwrite")
 
 
+@scripts
 @pytest.mark.parametrize("content,message", [(None, "no checkpoint"), (b"not a checkpoint", "cannot read")])
-def test_resume_needs_a_readable_checkpoint(tmp_path, content, message):
+def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
     out = tmp_path / "run"
     out.mkdir()
     if content is not None:
         (out / "checkpoint.pt").write_bytes(content)
-    proc = run_script("sac_ofe.py", *RUN, "--output-dir", out, "--resume", check=False)
+    proc = run_script(script, *RUNS[script], "--output-dir", out, "--resume", check=False)
     assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_non_finite_losses_stop_the_run_with_the_step(tmp_path):
+@scripts
+def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script):
     out = tmp_path / "run"
-    proc = run_script("sac_ofe.py", *RUN, "--q-lr", "1e38", "--checkpoint-frequency", "250", "--output-dir", out,
-                      check=False)
+    proc = run_script(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "250",
+                      "--output-dir", out, check=False)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert "non-finite" in last and "step" in last, proc.stderr
     if (out / "checkpoint.pt").exists():  # whatever checkpoint is left holds finite weights
-        state = s.torch.load(out / "checkpoint.pt", weights_only=False)
-        assert all(s.torch.isfinite(v).all() for v in state["agent"]["modules"]["qf"].values())
+        state = torch.load(out / "checkpoint.pt", weights_only=False)
+        for module in state["agent"]["modules"].values():
+            assert all(torch.isfinite(v).all() for v in module.values() if v.is_floating_point())
 
 
-def test_output_dir_that_cannot_be_created_is_refused(tmp_path):
+@scripts
+def test_output_dir_that_cannot_be_created_is_refused(tmp_path, script):
     (tmp_path / "file").write_text("")
-    proc = run_script("sac_ofe.py", *RUN, "--output-dir", tmp_path / "file" / "run", check=False)
+    proc = run_script(script, *RUNS[script], "--output-dir", tmp_path / "file" / "run", check=False)
     assert proc.returncode != 0 and "is a file" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_too_little_disk_for_a_checkpoint_is_refused(tmp_path):
-    args = s.Args(output_dir=str(tmp_path / "run"), total_timesteps=1000)
-    with mock.patch.object(s.shutil, "disk_usage", return_value=mock.Mock(free=1000)):
+@scripts
+def test_too_little_disk_for_a_checkpoint_is_refused(tmp_path, script):
+    m = load_script(script)
+    args = m.Args(output_dir=str(tmp_path / "run"), total_timesteps=1000)
+    with mock.patch.object(m.shutil, "disk_usage", return_value=mock.Mock(free=1000)):
         with pytest.raises(SystemExit, match="GiB free, less than a checkpoint needs"):
-            s.main(args)
+            m.main(args)
     assert not (tmp_path / "run").exists()

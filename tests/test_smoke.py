@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from conftest import TINY, load_script, read_csv, read_json, run_script, tensorboard_tags
+from conftest import TINY_ARGS, load_script, read_csv, read_json, run_script, tensorboard_tags
 
 FLAGS = {
     "ofe": [],
@@ -18,6 +18,7 @@ FLAGS = {
 SCRIPTS = {
     "sac_ofe.py": (("losses/qf_loss", "losses/actor_loss", "losses/alpha"), [256, 256]),
     "td3_ofe.py": (("losses/qf_loss", "losses/actor_loss"), [400, 300]),
+    "ppo_ofe.py": (("losses/policy_loss", "losses/value_loss", "losses/approx_kl"), [64, 64]),
 }
 CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS] + [
     (script, env_id, name) for script in SCRIPTS for env_id in ("Hopper-v5", "Ant-v5") for name in ("ofe", "raw")]
@@ -26,15 +27,16 @@ CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS] + 
 @pytest.mark.parametrize("script,env_id,name", CASES)
 def test_smoke(tmp_path, script, env_id, name):
     out = tmp_path / "run"
-    proc = run_script(script, "--env-id", env_id, "--output-dir", out, *TINY, *FLAGS[name])
+    proc = run_script(script, "--env-id", env_id, "--output-dir", out, *TINY_ARGS[script], *FLAGS[name])
     assert "step 300/300" in proc.stdout
 
     config = read_json(out / "config.json")
     assert config["args"]["env_id"] == env_id and config["versions"]["torch"] == torch.__version__
     obs_dim, act_dim = config["obs_dim"], config["act_dim"]
     uses_ofe = name not in ("raw", "same-params")
-    if uses_ofe:
-        assert config["dim_z_o"] == obs_dim + 240 and config["dim_z_oa"] == obs_dim + act_dim + 480
+    if uses_ofe:  # PPO's OFENet has no action branch
+        assert config["dim_z_o"] == obs_dim + 240
+        assert config["dim_z_oa"] == (None if script == "ppo_ofe.py" else obs_dim + act_dim + 480)
         assert config["parameters"]["ofenet_phi_o"] > 0
     else:
         assert (config["dim_z_o"], config["dim_z_oa"]) == (obs_dim, obs_dim + act_dim)
@@ -62,13 +64,13 @@ def test_smoke(tmp_path, script, env_id, name):
     assert [step for step, _ in tags["charts/step_score"]] == [150, 300]
 
     model = torch.load(out / "model.pt", weights_only=True)
-    assert set(model) >= {"args", "feats", "actor", "qf"}
+    assert set(model) >= {"args", "feats", "actor"}
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_episodic_return_is_logged(tmp_path, script):
     out = tmp_path / "run"
-    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY)
+    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS[script])
     assert len(tensorboard_tags(str(out))["charts/episodic_return"]) >= 2
 
 
@@ -76,7 +78,7 @@ def test_episodic_return_is_logged(tmp_path, script):
 def test_model_pt_evaluates_the_policy_later(tmp_path, script):
     """model.pt holds what it takes to act: rebuild the agent from it and step the task."""
     out = tmp_path / "run"
-    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY)
+    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS[script])
     m = load_script(script)
     model = torch.load(out / "model.pt", weights_only=True)
     args = m.Args(**{k: tuple(v) if isinstance(v, list) else v for k, v in model["args"].items()})

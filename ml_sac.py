@@ -1,0 +1,724 @@
+"""ML-SAC: SAC fed by the model network of ML-DDPG (Munk et al. 2016), the OFENet paper's baselines (Table 1).
+
+The model network encodes an observation linearly, z_o = W o, and pairs it with the action,
+z_oa = [z_o, a]; one hidden ReLU layer on z_oa predicts the next z_o and the reward. Trained online
+on the agent's own transitions (as the OFENet paper does; Munk et al. trained it beforehand only,
+which --freeze-model gives), it feeds z_o to the SAC actor and z_oa to the critics.
+
+    python ml_sac.py --env-id Walker2d-v4 --ml-size third      # ML-SAC (1/3): z_o has obs_dim // 3 entries
+    python ml_sac.py --env-id Walker2d-v4 --ml-size ofe-like   # ML-SAC (OFE like): obs_dim + 240 entries
+"""
+
+import contextlib
+import copy
+import csv
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+
+
+@dataclass
+class Args:
+    # Experiment
+    env_id: str = "Hopper-v4"
+    """Gymnasium id of the task (MuJoCo v4 and v5 tasks are tested)"""
+    env_kwargs: str = "{}"
+    """keyword arguments for gym.make, as a JSON object, e.g. '{"use_contact_forces": true}'"""
+    seed: int = 1
+    """seed of the run (networks, replay sampling, environment resets)"""
+    total_timesteps: int = 1_000_000
+    """environment steps in all, the random phase included"""
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """name of the experiment, used in the default output directory"""
+    torch_deterministic: bool = True
+    """use PyTorch's deterministic algorithms (same seed, same results on CPU)"""
+    cuda: bool = False
+    """train on CUDA when it is available"""
+    compile: bool = False
+    """torch.compile the loss computations (eager where compilation is unavailable)"""
+    threads: int = 0
+    """torch threads for intra-op parallelism (0: PyTorch's default)"""
+    track: bool = False
+    """log to Weights and Biases (needs the wandb package)"""
+    wandb_project_name: str = "ofenet"
+    """the wandb project"""
+    wandb_entity: str | None = None
+    """the wandb entity (team)"""
+
+    # SAC (Haarnoja et al. 2018b)
+    buffer_size: int = 1_000_000
+    """replay capacity in transitions"""
+    gamma: float = 0.99
+    """discount factor"""
+    tau: float = 0.005
+    """target-network smoothing coefficient"""
+    batch_size: int = 256
+    """minibatch size of the agent's update"""
+    learning_starts: int = 10_000
+    """steps of uniformly random actions before any training"""
+    policy_lr: float = 3e-4
+    """Adam learning rate of the actor and of the entropy coefficient"""
+    q_lr: float = 3e-4
+    """Adam learning rate of the critics"""
+    hidden_dim: int = 256
+    """units in each of the two hidden layers of the actor and the critics"""
+    autotune: bool = True
+    """tune the entropy coefficient towards the target entropy -act_dim"""
+    alpha: float = 1.0
+    """initial entropy coefficient (fixed with --no-autotune)"""
+
+    # Model network (Munk et al. 2016)
+    ml_size: str = "third"
+    """size of z_o: third (obs_dim // 3, the paper's ML-SAC (1/3)), ofe-like (obs_dim + 240), or an integer"""
+    ml_hidden: int = 100
+    """units of the ReLU layer that predicts the next z_o and the reward"""
+    lambda_m: float = 10.0
+    """weight of the reward's squared error against the next z_o's"""
+    ml_lr: float = 1e-3
+    """Adam learning rate of the model network"""
+    ml_batch_size: int = 256
+    """minibatch size of the model network's update"""
+    ml_pretrain_steps: int = 10_000
+    """model-network updates on the random-phase transitions before the agent starts"""
+    freeze_model: bool = False
+    """train the model network during pre-training only, as Munk et al. did"""
+
+    # Evaluation and output
+    eval_frequency: int = 5_000
+    """steps between evaluations (one more at the end)"""
+    eval_episodes: int = 10
+    """episodes of the deterministic policy per evaluation"""
+    log_frequency: int = 1_000
+    """steps between loss logs (and non-finite checks)"""
+    output_dir: str | None = None
+    """run directory (default: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
+    checkpoint_frequency: int = 50_000
+    """steps between checkpoints of the whole training state, replay included (0: none)"""
+    resume: bool = False
+    """continue the run in --output-dir from its checkpoint"""
+    overwrite: bool = False
+    """replace the results of an earlier run in --output-dir"""
+
+
+def fail(message: str):
+    """Bad input or an unrecoverable fault: one line on stderr, exit status 1."""
+    raise SystemExit(f"{os.path.basename(__file__)}: error: {message}")
+
+
+def make_env(env_id: str, env_kwargs: dict) -> gym.Env:
+    try:
+        env = gym.make(env_id, **env_kwargs)
+    except gym.error.Error as e:
+        fail(f"cannot make {env_id!r}: {e}")
+    except (TypeError, ValueError) as e:
+        fail(f"bad --env-kwargs for {env_id}: {e}")
+    if not isinstance(env.action_space, gym.spaces.Box):
+        fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
+    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
+        fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
+    return gym.wrappers.RecordEpisodeStatistics(env)
+
+
+def seed_for(*keys: int) -> int:
+    """A seed derived from the run seed and a position (episode, evaluation): resumes need no env state."""
+    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
+
+
+def ml_linear(in_dim: int, out_dim: int) -> nn.Linear:
+    # Keras' Dense initialisation (Glorot-uniform weights, zero bias), as in the authors' release.
+    layer = nn.Linear(in_dim, out_dim)
+    nn.init.xavier_uniform_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class ModelNetwork(nn.Module):
+    """ML-DDPG's model network: z_o = W o, z_oa = [z_o, a]; a ReLU layer on z_oa predicts the next z_o and r."""
+
+    def __init__(self, obs_dim: int, act_dim: int, dim_z_o: int, hidden: int = 100, lambda_m: float = 10.0):
+        super().__init__()
+        self.encoder = ml_linear(obs_dim, dim_z_o)  # W: one linear layer, no activation
+        self.hidden, self.next_z_o, self.reward = ml_linear(dim_z_o + act_dim, hidden), ml_linear(hidden, dim_z_o), \
+            ml_linear(hidden, 1)
+        self.dim_z_o, self.dim_z_oa, self.lambda_m = dim_z_o, dim_z_o + act_dim, lambda_m
+
+    def encode_obs(self, obs):
+        return self.encoder(obs)
+
+    def encode_action(self, z_o, act):
+        return torch.cat([z_o, act], dim=-1)
+
+    def model_loss(self, obs, act, rew, next_obs):
+        """Squared error of the next z_o (its target without gradient) plus lambda_m times the reward's, per sample."""
+        h = F.relu(self.hidden(self.encode_action(self.encode_obs(obs), act)))
+        with torch.no_grad():
+            z_o_next = self.encode_obs(next_obs)
+        return (self.next_z_o(h) - z_o_next).pow(2).sum(-1).mean() + \
+            self.lambda_m * (self.reward(h).squeeze(-1) - rew).pow(2).mean()
+
+
+def model_size(spec: str, obs_dim: int) -> int:
+    """--ml-size: third, ofe-like, or an integer."""
+    if spec == "third":
+        return obs_dim // 3
+    if spec == "ofe-like":
+        return obs_dim + 240
+    if spec.isdigit() and int(spec) > 0:
+        return int(spec)
+    fail(f"--ml-size must be third, ofe-like or a positive integer, not {spec!r}")
+
+
+def count_params(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy on z_o."""
+
+    def __init__(self, in_dim: int, act_dim: int, hidden: int, action_low, action_high):
+        super().__init__()
+        self.fc1, self.fc2 = nn.Linear(in_dim, hidden), nn.Linear(hidden, hidden)
+        self.fc_mean, self.fc_logstd = nn.Linear(hidden, act_dim), nn.Linear(hidden, act_dim)
+        low, high = torch.as_tensor(action_low, dtype=torch.float32), torch.as_tensor(action_high, dtype=torch.float32)
+        self.register_buffer("action_scale", (high - low) / 2)
+        self.register_buffer("action_bias", (high + low) / 2)
+
+    def forward(self, z_o):
+        h = F.relu(self.fc2(F.relu(self.fc1(z_o))))
+        log_std = torch.tanh(self.fc_logstd(h))
+        return self.fc_mean(h), LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (log_std + 1)
+
+    def sample(self, z_o):
+        """A reparameterised action and its log-probability."""
+        mean, log_std = self(z_o)
+        noise = torch.randn_like(mean)
+        u = mean + log_std.exp() * noise
+        # log N(u) less log|da/du| for a = scale * tanh(u) + bias; log(1 - tanh(u)^2) in its stable form
+        log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - self.action_scale.log()
+        return torch.tanh(u) * self.action_scale + self.action_bias, log_prob.sum(-1)
+
+    def deterministic(self, z_o):
+        return torch.tanh(self(z_o)[0]) * self.action_scale + self.action_bias
+
+
+class TwinQ(nn.Module):
+    """Two Q networks in stacked weights: one matmul per layer evaluates both."""
+
+    def __init__(self, in_dim: int, hidden: tuple):
+        super().__init__()
+        (h1, h2), self.h1 = hidden, hidden[0]
+        self.fc1 = nn.Linear(in_dim, 2 * h1)  # both first layers side by side: they read the same input
+        self.w2, self.b2 = nn.Parameter(torch.empty(2, h1, h2)), nn.Parameter(torch.empty(2, 1, h2))
+        self.w3, self.b3 = nn.Parameter(torch.empty(2, h2, 1)), nn.Parameter(torch.empty(2, 1, 1))
+        for w, b in ((self.w2, self.b2), (self.w3, self.b3)):  # nn.Linear's default initialisation
+            bound = 1 / math.sqrt(w.shape[1])
+            nn.init.uniform_(w, -bound, bound)
+            nn.init.uniform_(b, -bound, bound)
+
+    def forward(self, z_oa):
+        """Q1 and Q2, shape (2, batch)."""
+        h = F.relu(self.fc1(z_oa)).view(-1, 2, self.h1).transpose(0, 1)
+        h = F.relu(torch.baddbmm(self.b2, h, self.w2))
+        return torch.baddbmm(self.b3, h, self.w3).squeeze(-1)
+
+
+def compiled(fn):
+    """torch.compile(fn), or fn itself, with one message, where compilation is unavailable here."""
+    import torch._inductor.config
+
+    torch._inductor.config.fallback_random = True  # eager's random numbers: compiled and eager runs agree
+    fast = torch.compile(fn)
+
+    def call(*args):
+        nonlocal fast
+        if fast is not None:
+            try:
+                return fast(*args)
+            except Exception as e:  # no C++ compiler, an unsupported platform: compilation fails before running
+                print(f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); running eager",
+                      file=sys.stderr, flush=True)
+                fast = None
+        return fn(*args)
+
+    return call
+
+
+@contextlib.contextmanager
+def frozen(*modules: nn.Module):
+    """Gradients flow through these modules to their inputs, but their weights get none."""
+    params = [p for m in modules for p in m.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
+class ReplayBuffer:
+    """Transitions packed in one preallocated tensor on the training device; indices are drawn there."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device):
+        self.capacity, self.size, self.ptr = capacity, 0, 0
+        self.splits = (obs_dim, act_dim, 1, obs_dim, 1)  # obs, act, reward, next_obs, terminated
+        self.data = torch.empty(capacity, sum(self.splits), device=device)
+
+    def add(self, obs, act, reward, next_obs, terminated):
+        row = np.concatenate([obs, act, [reward], next_obs, [float(terminated)]]).astype(np.float32)
+        self.data[self.ptr] = torch.from_numpy(row)
+        self.ptr, self.size = (self.ptr + 1) % self.capacity, min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int):
+        """obs, act, reward, next_obs, terminated of a uniform minibatch."""
+        idx = torch.randint(self.size, (batch_size,), device=self.data.device)
+        obs, act, rew, next_obs, term = self.data[idx].split(self.splits, dim=1)
+        return obs, act, rew.squeeze(1), next_obs, term.squeeze(1)
+
+    def state_dict(self):
+        return {"data": self.data[: self.size].cpu(), "ptr": self.ptr}
+
+    def load_state_dict(self, state):
+        self.size, self.ptr = len(state["data"]), state["ptr"]
+        self.data[: self.size] = state["data"].to(self.data.device)
+
+
+class Agent:
+    """SAC (twin Q, automatic entropy tuning) on the model network's features; only the model loss trains them."""
+
+    def __init__(self, args: Args, obs_dim: int, act_dim: int, action_low, action_high, device):
+        self.args, self.device = args, device
+        hidden = (args.hidden_dim, args.hidden_dim)
+        self.feats = ModelNetwork(obs_dim, act_dim, model_size(args.ml_size, obs_dim), args.ml_hidden,
+                                  args.lambda_m).to(device)
+        self.hidden_dims = hidden
+        self.actor = Actor(self.feats.dim_z_o, act_dim, hidden[0], action_low, action_high).to(device)
+        self.qf = TwinQ(self.feats.dim_z_oa, hidden).to(device)
+        self.qf_target = copy.deepcopy(self.qf).requires_grad_(False)
+        self.log_alpha = torch.tensor(math.log(args.alpha), device=device, requires_grad=args.autotune)
+        self.target_entropy = -float(act_dim)
+
+        # fused: one kernel for all tensors of an optimiser, instead of a Python loop over them
+        adam = lambda params, lr: torch.optim.Adam(params, lr=lr, fused=True)
+        self.q_optimizer = adam(self.qf.parameters(), args.q_lr)
+        self.actor_optimizer = adam(list(self.actor.parameters()) + [self.log_alpha], args.policy_lr)
+        self.model_optimizer = adam(self.feats.parameters(), args.ml_lr)
+        if args.compile:
+            self.critic_targets = compiled(self.critic_targets)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        z_o = self.feats.encode_obs(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
+        action = self.actor.deterministic(z_o) if deterministic else self.actor.sample(z_o)[0]
+        return action.cpu().numpy()
+
+    def aux_update(self, batch):
+        """One step on the model loss, the only loss that trains the model network."""
+        obs, act, rew, next_obs, _ = batch
+        model_loss = self.feats.model_loss(obs, act, rew, next_obs)
+        self.model_optimizer.zero_grad(set_to_none=True)
+        model_loss.backward()
+        self.model_optimizer.step()
+        return model_loss.detach()
+
+    @torch.no_grad()
+    def critic_targets(self, obs, act, rew, next_obs, term):
+        """What the critics' update needs without gradients: z_o, z_oa and the soft TD targets."""
+        feats, alpha = self.feats, self.log_alpha.exp()
+        z_o, z_o_next = feats.encode_obs(torch.cat([obs, next_obs])).chunk(2)
+        a_next, logp_next = self.actor.sample(z_o_next)
+        q_next = self.qf_target(feats.encode_action(z_o_next, a_next)).min(0).values - alpha * logp_next
+        return z_o, feats.encode_action(z_o, act), rew + self.args.gamma * (1 - term) * q_next
+
+    def critic_loss(self, obs, act, rew, next_obs, term):
+        """The soft TD loss of both critics; also returns z_o for the actor."""
+        z_o, z_oa, q_target = self.critic_targets(obs, act, rew, next_obs, term)
+        return (self.qf(z_oa) - q_target).pow(2).mean(1).sum(), z_o
+
+    def actor_loss(self, z_o):
+        """The actor's loss and the entropy coefficient's; call it with the critics and the model network frozen."""
+        alpha = self.log_alpha.detach().exp()
+        a_pi, logp = self.actor.sample(z_o)
+        q_pi = self.qf(self.feats.encode_action(z_o, a_pi)).min(0).values
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        return (alpha * logp - q_pi).mean(), alpha_loss
+
+    def update(self, batch):
+        """One SAC step on model-network features: critics first, then the actor; returns the losses as tensors."""
+        qf_loss, z_o = self.critic_loss(*batch)
+        self.q_optimizer.zero_grad(set_to_none=True)
+        qf_loss.backward()
+        self.q_optimizer.step()
+
+        with frozen(self.qf, self.feats):  # the actor's loss needs dQ/da only, not the weights' gradients
+            actor_loss, alpha_loss = self.actor_loss(z_o)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        (actor_loss + alpha_loss if self.args.autotune else actor_loss).backward()
+        self.actor_optimizer.step()
+
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.qf_target.parameters()), list(self.qf.parameters()), self.args.tau)
+        return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": self.log_alpha.detach().exp()}
+
+    def modules(self):
+        return {"feats": self.feats, "actor": self.actor, "qf": self.qf, "qf_target": self.qf_target}
+
+    def optimizers(self):
+        return {"q": self.q_optimizer, "actor": self.actor_optimizer, "model": self.model_optimizer}
+
+    def state_dict(self):
+        return {"modules": {k: m.state_dict() for k, m in self.modules().items()}, "log_alpha": self.log_alpha.detach(),
+                "optimizers": {k: o.state_dict() for k, o in self.optimizers().items()}}
+
+    def load_state_dict(self, state):
+        for k, m in self.modules().items():
+            m.load_state_dict(state["modules"][k])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for k, o in self.optimizers().items():
+            o.load_state_dict(state["optimizers"][k])
+
+
+class RunningMeans:
+    """Sums of loss tensors between two reports: adding never waits for the device, pop() does, once."""
+
+    def __init__(self):
+        self.sums, self.counts = {}, {}
+
+    def add(self, values: dict):
+        for k, v in values.items():
+            self.sums[k] = self.sums[k] + v if k in self.sums else v.detach().clone()
+            self.counts[k] = self.counts.get(k, 0) + 1
+
+    def pop(self) -> dict:
+        means = {k: v.item() / self.counts[k] for k, v in self.sums.items()}
+        self.sums, self.counts = {}, {}
+        return means
+
+    def state_dict(self):
+        return {"sums": {k: v.item() for k, v in self.sums.items()}, "counts": dict(self.counts)}
+
+    def load_state_dict(self, state, device):
+        self.sums = {k: torch.tensor(v, device=device) for k, v in state["sums"].items()}
+        self.counts = dict(state["counts"])
+
+
+def evaluate(agent: Agent, envs: list, seeds: list):
+    """Returns and lengths of one episode per env with the deterministic policy, all envs stepped together."""
+    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
+    returns, lengths, running = np.zeros(len(envs)), np.zeros(len(envs), dtype=int), np.ones(len(envs), dtype=bool)
+    while running.any():
+        idx = np.flatnonzero(running)
+        for i, action in zip(idx, agent.act(obs[idx], deterministic=True)):
+            obs[i], reward, terminated, truncated, _ = envs[i].step(action)
+            returns[i] += reward
+            lengths[i] += 1
+            running[i] = not (terminated or truncated)
+    return returns, lengths
+
+
+# ---------------- run directory: config, evaluations, checkpoints ----------------
+RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
+CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
+# Arguments that may change when a run is resumed; every other one must match the checkpoint's.
+RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
+                  "eval_frequency", "log_frequency", "checkpoint_frequency")
+
+
+def checkpoint_bytes(args: Args, obs_dim: int, act_dim: int) -> int:
+    """A checkpoint's size once the replay is full (it dominates): 4 bytes per stored float."""
+    rows = min(args.buffer_size, args.total_timesteps)
+    return rows * (2 * obs_dim + act_dim + 2) * 4 + 64 * 2**20
+
+
+def atomic_write(path: str, write):
+    """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def prepare_run_dir(args: Args, needed_bytes: int) -> str:
+    """Check the run directory (results of another run, free disk) before anything in it is replaced."""
+    run_dir = args.output_dir or f"runs/{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    existing = os.path.abspath(run_dir)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        fail(f"cannot create the output directory {run_dir}: {existing} is a file")
+    free = shutil.disk_usage(existing).free
+    if free < needed_bytes:
+        fail(f"{run_dir} has {free / 2**30:.1f} GiB free, less than a checkpoint needs ({needed_bytes / 2**30:.1f} GiB)"
+             "; free space, lower --buffer-size, or pass --checkpoint-frequency 0")
+    if args.resume:
+        if not args.output_dir:
+            fail("--resume needs the --output-dir of the run to continue")
+        if not os.path.isfile(os.path.join(run_dir, "checkpoint.pt")):
+            fail(f"no checkpoint to resume in {run_dir} (is --checkpoint-frequency 0, or did the run end early?)")
+    elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
+        if not args.overwrite:
+            fail(f"{run_dir} holds another run's results: pass --resume to continue it or --overwrite to replace it")
+        for name in os.listdir(run_dir):
+            if name in RESULT_FILES or name.startswith("events.out.tfevents"):
+                os.remove(os.path.join(run_dir, name))
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, ".write-test"), "w"):
+            pass
+        os.remove(os.path.join(run_dir, ".write-test"))
+    except OSError as e:
+        fail(f"cannot write to the output directory {run_dir}: {e.strerror}")
+    return run_dir
+
+
+def load_checkpoint(path: str, args: Args) -> dict:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)  # our own file: it holds RNG states
+        saved = state["args"]
+    except Exception as e:  # a truncated or foreign file fails in many ways
+        fail(f"cannot read the checkpoint {path} ({type(e).__name__}: {e}); start again with --overwrite")
+    changed = [k for k, v in asdict(args).items() if k not in RESUMABLE_ARGS and saved.get(k) != v]
+    if changed:
+        flags = ", ".join("--" + k.replace("_", "-") for k in changed)
+        fail(f"--resume with other settings than the checkpoint's: {flags}")
+    return state
+
+
+def save_checkpoint(path: str, agent: Agent, rb: ReplayBuffer, progress: dict, args: Args):
+    for name, m in agent.modules().items():
+        if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
+            fail(f"non-finite {name} weights at step {progress['step']}; the last good checkpoint is kept in {path}")
+    rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+           "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+    state = {"args": asdict(args), "agent": agent.state_dict(), "replay": rb.state_dict(), "rng": rng, **progress}
+    atomic_write(path, lambda f: torch.save(state, f))
+
+
+def restore_rng(rng: dict):
+    torch.set_rng_state(rng["torch"])
+    np.random.set_state(rng["numpy"])
+    random.setstate(rng["python"])
+    if rng["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+
+
+class EvaluationLog:
+    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go."""
+
+    def __init__(self, path: str, keep_until: int | None = None):
+        self.path = path
+        rows = []
+        if keep_until is not None and os.path.exists(path):
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["global_step"]) <= keep_until]
+        def write(f):
+            f.write((",".join(CSV_FIELDS) + "\n").encode())
+            for r in rows:
+                f.write((",".join(r[k] for k in CSV_FIELDS) + "\n").encode())
+        atomic_write(path, write)
+
+    def append(self, row: dict):
+        with open(self.path, "a") as f:
+            f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in CSV_FIELDS) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def run_config(args: Args, agent: Agent, env: gym.Env, device) -> dict:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=os.path.dirname(os.path.abspath(__file__)),
+                                capture_output=True, text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    import mujoco
+    params = {name: count_params(m) for name, m in (("actor", agent.actor), ("critics", agent.qf))}
+    params["model_network"] = count_params(agent.feats)
+    return {
+        "args": asdict(args), "command": sys.argv, "git_commit": commit, "device": str(device),
+        "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
+        "dim_z_o": agent.feats.dim_z_o,
+        "dim_z_oa": agent.feats.dim_z_oa, "hidden_dims": agent.hidden_dims, "parameters": params,
+        "checkpoint_bytes_when_full": checkpoint_bytes(args, env.observation_space.shape[0], env.action_space.shape[0]),
+        "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "gymnasium": gym.__version__,
+                     "mujoco": mujoco.__version__, "numpy": np.__version__},
+    }
+
+
+def check_args(args: Args) -> dict:
+    """Refuse contradictory or impossible settings before anything is built; returns the env kwargs."""
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as e:
+        fail(f"--env-kwargs is not valid JSON ({e.msg}): {args.env_kwargs!r}")
+    if not isinstance(env_kwargs, dict):
+        fail(f"--env-kwargs must be a JSON object, not {args.env_kwargs!r}")
+    for name in ("total_timesteps", "learning_starts", "batch_size", "ml_batch_size", "ml_hidden", "buffer_size",
+                 "eval_frequency", "eval_episodes", "log_frequency", "hidden_dim"):
+        if getattr(args, name) < 1:
+            fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
+    if args.ml_pretrain_steps < 0 or args.checkpoint_frequency < 0:
+        fail("--ml-pretrain-steps and --checkpoint-frequency must not be negative")
+    if args.resume and args.overwrite:
+        fail("--resume continues a run and --overwrite replaces it: choose one")
+    return env_kwargs
+
+
+def main(args: Args) -> str:
+    """Train one run; returns its directory."""
+    env_kwargs = check_args(args)
+    env = make_env(args.env_id, env_kwargs)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    model_size(args.ml_size, obs_dim)  # a bad --ml-size fails here, before anything is built
+
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.torch_deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
+
+    agent = Agent(args, obs_dim, act_dim, env.action_space.low, env.action_space.high, device)
+    rows = min(args.buffer_size, args.total_timesteps)
+    try:
+        rb = ReplayBuffer(rows, obs_dim, act_dim, device)
+    except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
+        size = checkpoint_bytes(args, obs_dim, act_dim) / 2**30
+        fail(f"no memory for a replay buffer of {rows} transitions ({size:.0f} GiB on {device}); lower --buffer-size")
+    run_dir = prepare_run_dir(args, checkpoint_bytes(args, obs_dim, act_dim) if args.checkpoint_frequency else 0)
+    ckpt_path = os.path.join(run_dir, "checkpoint.pt")
+
+    progress = {"step": 0, "episode": 0, "wall_time": 0.0}
+    log_means, eval_means = RunningMeans(), RunningMeans()  # losses for TensorBoard, aux loss for the CSV
+    if args.resume:
+        state = load_checkpoint(ckpt_path, args)
+        agent.load_state_dict(state["agent"])
+        rb.load_state_dict(state["replay"])
+        restore_rng(state["rng"])
+        progress = {k: state[k] for k in progress}
+        log_means.load_state_dict(state["log_means"], device)
+        eval_means.load_state_dict(state["eval_means"], device)
+    else:
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            json.dump(run_config(args, agent, env, device), f, indent=2)
+    if args.track:
+        try:
+            import wandb
+        except ImportError:
+            fail("--track needs the wandb package: pip install wandb")
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=asdict(args), name=os.path.basename(run_dir), dir=run_dir, resume="allow")
+    from torch.utils.tensorboard import SummaryWriter
+
+    # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
+    writer = SummaryWriter(run_dir, purge_step=progress["step"] + 1 if args.resume else None)
+    evaluations = EvaluationLog(os.path.join(run_dir, "evaluations.csv"), progress["step"] if args.resume else None)
+    eval_envs = [make_env(args.env_id, env_kwargs) for _ in range(args.eval_episodes)]
+    print(f"{run_dir}: {args.env_id}, model network, z_o {agent.feats.dim_z_o}-d, z_oa {agent.feats.dim_z_oa}-d, "
+          f"{device}", flush=True)
+
+    t_start, t_interval, step_interval = time.time() - progress["wall_time"], time.time(), progress["step"]
+    next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency \
+        if args.checkpoint_frequency else None
+
+    def reset():
+        seed = seed_for(args.seed, 0, progress["episode"])
+        env.action_space.seed(seed)
+        return env.reset(seed=seed)[0]
+
+    obs = reset()
+    for step in range(progress["step"] + 1, args.total_timesteps + 1):
+        # act and store (Algorithm 1, lines 2-4): uniformly random actions in the first learning_starts steps
+        action = env.action_space.sample() if step <= args.learning_starts else agent.act(obs[None])[0]
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        rb.add(obs, action, reward, next_obs, terminated)
+        obs = next_obs
+
+        # learn: pre-train the model network on the random-phase transitions, then one model and one SAC update a step
+        if step == args.learning_starts and args.ml_pretrain_steps:
+            t0 = time.time()
+            losses = [agent.aux_update(rb.sample(args.ml_batch_size)) for _ in range(args.ml_pretrain_steps)]
+            writer.add_scalar("losses/aux_loss", losses[-1].item(), step)
+            print(f"pre-trained the model network: {len(losses)} updates, model loss {losses[0].item():.4g} -> "
+                  f"{losses[-1].item():.4g} in {time.time() - t0:.0f} s", flush=True)
+        if step > args.learning_starts:
+            if not args.freeze_model:
+                aux = {"aux_loss": agent.aux_update(rb.sample(args.ml_batch_size))}
+                log_means.add(aux)
+                eval_means.add(aux)
+            log_means.add(agent.update(rb.sample(args.batch_size)))
+
+        if step % args.log_frequency == 0 and log_means.counts:
+            means = log_means.pop()  # the one host sync of the interval
+            bad = [k for k, v in means.items() if not math.isfinite(v)]
+            if bad:
+                kept = f"the last good checkpoint is kept in {ckpt_path}" if os.path.exists(ckpt_path) else \
+                    "no checkpoint was written"
+                fail(f"non-finite {', '.join(bad)} between steps {step - args.log_frequency} and {step}; {kept}")
+            for k, v in means.items():
+                writer.add_scalar(f"losses/{k}", v, step)
+
+        if step % args.eval_frequency == 0 or step == args.total_timesteps:
+            now = time.time()  # SPS of the training alone: the evaluation comes after
+            sps = (step - step_interval) / (now - t_interval)
+            seeds = [seed_for(args.seed, 1, step, i) for i in range(len(eval_envs))]
+            returns, lengths = evaluate(agent, eval_envs, seeds)
+            aux_loss = eval_means.pop().get("aux_loss", "")
+            row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+                   "length_mean": float(lengths.mean()), "aux_loss": aux_loss, "sps": sps,
+                   "wall_time_s": time.time() - t_start}
+            evaluations.append(row)
+            writer.add_scalar("charts/step_score", row["return_mean"], step)
+            writer.add_scalar("charts/SPS", sps, step)
+            eta = (args.total_timesteps - step) / max(sps, 1e-9)
+            aux_text = f" | model loss {aux_loss:.4g}" if aux_loss != "" else ""
+            print(f"step {step}/{args.total_timesteps} | {sps:.0f} SPS | step score {row['return_mean']:.1f}"
+                  f"{aux_text} | ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}", flush=True)
+            t_interval, step_interval = time.time(), step
+
+        if terminated or truncated:
+            writer.add_scalar("charts/episodic_return", info["episode"]["r"], step)
+            writer.add_scalar("charts/episodic_length", info["episode"]["l"], step)
+            progress["episode"] += 1
+            # Checkpoints fall on episode boundaries: the next episode's reset is seeded, so no env state is lost.
+            if next_checkpoint and step >= next_checkpoint and step < args.total_timesteps:
+                progress.update(step=step, wall_time=time.time() - t_start)
+                save_checkpoint(ckpt_path, agent, rb, {**progress, "log_means": log_means.state_dict(),
+                                                       "eval_means": eval_means.state_dict()}, args)
+                next_checkpoint += args.checkpoint_frequency
+            obs = reset()
+
+    model = {"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim,
+             "hidden_dims": agent.hidden_dims, **{k: m.state_dict() for k, m in agent.modules().items()}}
+    atomic_write(os.path.join(run_dir, "model.pt"), lambda f: torch.save(model, f))
+    writer.close()
+    env.close()
+    for e in eval_envs:
+        e.close()
+    return run_dir
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,)))

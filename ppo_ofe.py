@@ -1,0 +1,1018 @@
+"""PPO with an OFENet feature extractor (Ota et al., ICML 2020, sections 4 and 5; Table 1's PPO columns).
+
+With PPO the OFENet has no action branch: z_o = phi_o(o) is 240 units wider than the (running-
+normalised) observation, and f_pred predicts the next normalised observation from z_o alone.
+The actor and the critic read z_o. The OFENet keeps its own replay of past transitions and, after
+each rollout, makes `horizon` auxiliary updates on it.
+
+    python ppo_ofe.py --env-id Walker2d-v4 --ofe-layers 6
+    python ppo_ofe.py --env-id Hopper-v4 --no-ofe          # PPO on raw observations
+"""
+
+import copy
+import csv
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+
+
+@dataclass
+class Args:
+    # Experiment
+    env_id: str = "Hopper-v4"
+    """Gymnasium id of the task (MuJoCo v4 and v5 tasks are tested)"""
+    env_kwargs: str = "{}"
+    """keyword arguments for gym.make, as a JSON object, e.g. '{"use_contact_forces": true}'"""
+    seed: int = 1
+    """seed of the run (networks, replay sampling, environment resets)"""
+    total_timesteps: int = 1_000_000
+    """environment steps in all, the random phase included"""
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """name of the experiment, used in the default output directory"""
+    torch_deterministic: bool = True
+    """use PyTorch's deterministic algorithms (same seed, same results on CPU)"""
+    cuda: bool = False
+    """train on CUDA when it is available"""
+    compile: bool = False
+    """torch.compile the loss computations (eager where compilation is unavailable)"""
+    threads: int = 0
+    """torch threads for intra-op parallelism (0: PyTorch's default)"""
+    track: bool = False
+    """log to Weights and Biases (needs the wandb package)"""
+    wandb_project_name: str = "ofenet"
+    """the wandb project"""
+    wandb_entity: str | None = None
+    """the wandb entity (team)"""
+
+    # PPO (Schulman et al. 2017), as the authors' release ran it
+    num_envs: int = 1
+    """environments stepped side by side (the paper: 1)"""
+    horizon: int = 2048
+    """steps of each environment per rollout"""
+    minibatch_size: int = 64
+    """transitions per PPO minibatch"""
+    update_epochs: int = 10
+    """passes over each rollout"""
+    learning_rate: float = 3e-4
+    """Adam learning rate of the actor, its log-std and the critic"""
+    gamma: float = 0.995
+    """discount factor"""
+    gae_lambda: float = 0.97
+    """lambda of the generalised advantage estimate"""
+    clip_coef: float = 0.2
+    """PPO's clipping of the probability ratio"""
+    hidden_dim: int = 64
+    """units in each of the two tanh hidden layers of the actor and the critic"""
+    log_std_init: float = -0.5
+    """initial value of the state-independent log standard deviation of the policy"""
+    obs_clip: float = 5.0
+    """normalised observations are clipped to [-obs_clip, obs_clip]"""
+    learning_starts: int = 10_000
+    """steps of uniformly random actions before the first rollout: the OFENet's pre-training data"""
+
+    # OFENet (paper sec. 4)
+    no_ofe: bool = False
+    """the raw baseline: the agent reads the observation itself"""
+    ofe_layers: int = 6
+    """layers in each OFENet branch (the paper's appendix: 6 for Hopper, Walker2d, Ant; 8 for HalfCheetah, Humanoid)"""
+    ofe_units: int = 240
+    """units each branch adds to its input (densenet: ofe_units / ofe_layers per layer)"""
+    ofe_activation: Literal["swish", "relu", "tanh", "leaky_relu", "selu"] = "swish"
+    """activation of the OFENet layers"""
+    ofe_block: Literal["densenet", "mlp", "resnet"] = "densenet"
+    """connectivity: MLP-DenseNet (the paper's), plain MLP, or MLP-ResNet (two layers per block)"""
+    ofe_target_dim: int | None = None
+    """entries of the next observation to predict (default: all but trailing contact forces)"""
+    ofe_pretrain_steps: int = 10_000
+    """auxiliary updates on the random-phase transitions before the first rollout"""
+    ofe_lr: float = 3e-4
+    """Adam learning rate of the OFENet"""
+    ofe_batch_size: int = 256
+    """minibatch size of the auxiliary update"""
+    ofe_pretrain_batch_size: int = 64
+    """minibatch size of the pre-training updates (the release's 64)"""
+    ofe_buffer_size: int = 1_000_000
+    """capacity of the OFENet's own replay of past transitions"""
+    no_aux: bool = False
+    """ablation: no auxiliary loss; the critics' loss trains the OFENet"""
+    no_bn: bool = False
+    """ablation: no BatchNorm in the OFENet"""
+    freeze_ofe: bool = False
+    """ablation: train the OFENet during pre-training only"""
+    same_params: bool = False
+    """ablation: raw observations, hidden widths raised to OFE-PPO's actor parameter count"""
+
+    # Evaluation and output
+    eval_frequency: int = 5_000
+    """steps between evaluations (one more at the end)"""
+    eval_episodes: int = 10
+    """episodes of the deterministic policy per evaluation"""
+    output_dir: str | None = None
+    """run directory (default: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
+    checkpoint_frequency: int = 50_000
+    """steps between checkpoints of the whole training state, replay included (0: none)"""
+    resume: bool = False
+    """continue the run in --output-dir from its checkpoint"""
+    overwrite: bool = False
+    """replace the results of an earlier run in --output-dir"""
+
+
+def fail(message: str):
+    """Bad input or an unrecoverable fault: one line on stderr, exit status 1."""
+    raise SystemExit(f"{os.path.basename(__file__)}: error: {message}")
+
+
+def make_env(env_id: str, env_kwargs: dict) -> gym.Env:
+    try:
+        env = gym.make(env_id, **env_kwargs)
+    except gym.error.Error as e:
+        fail(f"cannot make {env_id!r}: {e}")
+    except (TypeError, ValueError) as e:
+        fail(f"bad --env-kwargs for {env_id}: {e}")
+    if not isinstance(env.action_space, gym.spaces.Box):
+        fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
+    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
+        fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
+    return gym.wrappers.RecordEpisodeStatistics(env)
+
+
+def default_target_dim(env: gym.Env) -> int:
+    """The observation less its trailing external contact forces, which the reference does not predict."""
+    obs_dim, unwrapped = env.observation_space.shape[0], env.unwrapped
+    contact = getattr(unwrapped, "observation_structure", {}).get("cfrc_ext", 0)  # v5 tasks describe their layout
+    if env.spec.name == "Ant" and env.spec.version == 4 and getattr(unwrapped, "_use_contact_forces", False):
+        contact = 84
+    if env.spec.name == "Humanoid" and env.spec.version == 4:
+        contact = 84
+    return obs_dim - contact
+
+
+def seed_for(*keys: int) -> int:
+    """A seed derived from the run seed and a position (episode, evaluation): resumes need no env state."""
+    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
+
+
+# ======== OFENet: shared by every script, kept identical by tests/test_ofenet_copies.py ========
+# Leaky ReLU with TensorFlow's default slope (tf.nn.leaky_relu), the release's framework; PyTorch's is 0.01.
+ACTIVATIONS = {"swish": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": lambda: nn.LeakyReLU(0.2),
+               "selu": nn.SELU}
+
+
+def ofe_linear(in_dim: int, out_dim: int) -> nn.Linear:
+    # Keras' Dense initialisation (Glorot-uniform weights, zero bias), as in the authors' release.
+    layer = nn.Linear(in_dim, out_dim)
+    nn.init.xavier_uniform_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def ofe_norm(dim: int, batchnorm: bool) -> nn.Module:
+    # Keras' BatchNormalization defaults, as in the authors' release: moving average 0.99, eps 1e-3.
+    return nn.BatchNorm1d(dim, eps=1e-3, momentum=0.01) if batchnorm else nn.Identity()
+
+
+class DenseNetLayer(nn.Module):
+    """MLP-DenseNet layer (paper sec. 4.2): y = [act(BN(W x + b)), x], new units first."""
+
+    def __init__(self, in_dim: int, units: int, activation: str, batchnorm: bool):
+        super().__init__()
+        self.fc, self.bn, self.act = ofe_linear(in_dim, units), ofe_norm(units, batchnorm), ACTIVATIONS[activation]()
+        self.out_dim = units + in_dim
+
+    def forward(self, x):
+        return torch.cat([self.act(self.bn(self.fc(x))), x], dim=-1)
+
+
+class MLPLayer(nn.Module):
+    """Plain layer (paper sec. 5.1): y = act(BN(W x + b))."""
+
+    def __init__(self, in_dim: int, units: int, activation: str, batchnorm: bool):
+        super().__init__()
+        self.fc, self.bn, self.act = ofe_linear(in_dim, units), ofe_norm(units, batchnorm), ACTIVATIONS[activation]()
+        self.out_dim = units
+
+    def forward(self, x):
+        return self.act(self.bn(self.fc(x)))
+
+
+class ResNetBlock(nn.Module):
+    """MLP-ResNet block of two layers (paper sec. 5.1): y = act(BN(W2 act(BN(W1 x))) + x), x zero-padded."""
+
+    def __init__(self, in_dim: int, units: int, activation: str, batchnorm: bool):
+        super().__init__()
+        if units < in_dim:
+            raise ValueError(f"a ResNet block cannot narrow its input ({in_dim} -> {units})")
+        self.fc1, self.bn1 = ofe_linear(in_dim, units), ofe_norm(units, batchnorm)
+        self.fc2, self.bn2 = ofe_linear(units, units), ofe_norm(units, batchnorm)
+        self.act, self.pad, self.out_dim = ACTIVATIONS[activation](), units - in_dim, units
+
+    def forward(self, x):
+        h = self.bn2(self.fc2(self.act(self.bn1(self.fc1(x)))))
+        return self.act(h + F.pad(x, (0, self.pad)))
+
+
+def ofe_branch(in_dim: int, num_layers: int, total_units: int, activation: str, block: str, batchnorm: bool):
+    """One branch (phi_o or phi_oa): its output is `total_units` wider than its input, whatever the block."""
+    if block == "densenet":  # num_layers layers of total_units / num_layers new units each
+        widths, layer = [total_units // num_layers] * num_layers, DenseNetLayer
+    elif block == "mlp":  # every layer as wide as the DenseNet's output
+        widths, layer = [in_dim + total_units] * num_layers, MLPLayer
+    else:  # resnet: num_layers / 2 blocks of two layers, as wide as the DenseNet's output
+        widths, layer = [in_dim + total_units] * (num_layers // 2), ResNetBlock
+    layers = []
+    for width in widths:
+        layers.append(layer(in_dim, width, activation, batchnorm))
+        in_dim = layers[-1].out_dim
+    return nn.Sequential(*layers), in_dim
+
+
+class OFENet(nn.Module):
+    """Online Feature Extractor Network (Ota et al., ICML 2020). Needs nothing but torch.
+
+    z_o = phi_o(o) and z_oa = phi_oa([z_o, a]) are each `total_units` wider than their inputs;
+    f_pred, one linear layer, predicts the first `target_dim` entries of the next observation from
+    z_oa (from z_o with action_branch=False). Train it with aux_loss alone, in train() mode; compute
+    every feature the agent sees in eval() mode, so that BatchNorm uses its running statistics.
+    It is built in eval() mode. target_dim=0 builds no f_pred (the no-aux ablation).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, target_dim: int | None = None, num_layers: int = 6,
+                 total_units: int = 240, activation: str = "swish", block: str = "densenet",
+                 batchnorm: bool = True, action_branch: bool = True):
+        super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, not {activation!r}")
+        if block not in ("densenet", "mlp", "resnet"):
+            raise ValueError(f"block must be densenet, mlp or resnet, not {block!r}")
+        if num_layers < 1 or total_units < 1:
+            raise ValueError("num_layers and total_units must be positive")
+        if block == "densenet" and total_units % num_layers:
+            raise ValueError(f"total_units ({total_units}) must be divisible by num_layers ({num_layers})")
+        if block == "resnet" and num_layers % 2:
+            raise ValueError(f"a ResNet needs an even num_layers (two per block), not {num_layers}")
+        target_dim = obs_dim if target_dim is None else target_dim
+        if not 0 <= target_dim <= obs_dim:
+            raise ValueError(f"target_dim ({target_dim}) must lie in [0, obs_dim={obs_dim}]")
+        config = (num_layers, total_units, activation, block, batchnorm)
+        self.phi_o, self.dim_z_o = ofe_branch(obs_dim, *config)
+        self.phi_oa, self.dim_z_oa = ofe_branch(self.dim_z_o + act_dim, *config) if action_branch else (None, None)
+        self.target_dim = target_dim
+        self.f_pred = ofe_linear(self.dim_z_oa or self.dim_z_o, target_dim) if target_dim else None
+        self.eval()
+
+    def encode_obs(self, obs):
+        return self.phi_o(obs)
+
+    def encode_action(self, z_o, act):
+        """z_oa from an already computed z_o."""
+        return self.phi_oa(torch.cat([z_o, act], dim=-1))
+
+    def encode_obs_action(self, obs, act):
+        return self.encode_action(self.encode_obs(obs), act)
+
+    def predict(self, obs, act=None):
+        """f_pred's estimate of the next observation's first target_dim entries."""
+        z = self.encode_obs(obs) if self.phi_oa is None else self.encode_obs_action(obs, act)
+        return self.f_pred(z)
+
+    def aux_loss(self, obs, act, next_obs):
+        """Mean squared error of the prediction (paper eq. 1); act is ignored without an action branch."""
+        return F.mse_loss(self.predict(obs, act), next_obs[..., : self.target_dim])
+# ======== end of the shared OFENet block ========
+
+
+class RawFeatures(nn.Module):
+    """--no-ofe: z_o = o and z_oa = [o, a], so that the agent's code is the same with and without OFENet."""
+
+    def __init__(self, obs_dim: int, act_dim: int):
+        super().__init__()
+        self.dim_z_o, self.dim_z_oa = obs_dim, obs_dim + act_dim
+
+    def encode_obs(self, obs):
+        return obs
+
+    def encode_action(self, z_o, act):
+        return torch.cat([z_o, act], dim=-1)
+
+
+def count_params(module: nn.Module) -> int:
+    """Parameters plus BatchNorm's running statistics, as the paper's appendix counts them."""
+    buffers = sum(b.numel() for name, b in module.named_buffers() if name.endswith(("running_mean", "running_var")))
+    return sum(p.numel() for p in module.parameters()) + buffers
+
+
+def same_params_widths(obs_dim: int, act_dim: int, phi_o_params: int, dim_z_o: int, hidden: tuple) -> tuple:
+    """Hidden widths of a raw actor with as many parameters as phi_o plus the OFE actor, at most (401 for Ant's 111-d
+    observation and SAC's 256-256), keeping the widths' ratio. Counted as the paper's appendix table counts them:
+    the hidden layers and one output layer of act_dim units."""
+    def actor_params(in_dim, widths):
+        sizes = (in_dim, *widths, act_dim)
+        return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+    budget, first = phi_o_params + actor_params(dim_z_o, hidden), hidden[0]
+    scaled = lambda w: tuple(round(w * h / hidden[0]) for h in hidden)
+    while actor_params(obs_dim, scaled(first + 1)) <= budget:
+        first += 1
+    return scaled(first)
+
+
+def compiled(fn):
+    """torch.compile(fn), or fn itself, with one message, where compilation is unavailable here."""
+    import torch._inductor.config
+
+    torch._inductor.config.fallback_random = True  # eager's random numbers: compiled and eager runs agree
+    fast = torch.compile(fn)
+
+    def call(*args):
+        nonlocal fast
+        if fast is not None:
+            try:
+                return fast(*args)
+            except Exception as e:  # no C++ compiler, an unsupported platform: compilation fails before running
+                print(f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); running eager",
+                      file=sys.stderr, flush=True)
+                fast = None
+        return fn(*args)
+
+    return call
+
+
+class ReplayBuffer:
+    """Transitions packed in one preallocated tensor on the training device; indices are drawn there."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device):
+        self.capacity, self.size, self.ptr = capacity, 0, 0
+        self.splits = (obs_dim, act_dim, 1, obs_dim, 1)  # obs, act, reward, next_obs, terminated
+        self.data = torch.empty(capacity, sum(self.splits), device=device)
+
+    def add(self, obs, act, reward, next_obs, terminated):
+        row = np.concatenate([obs, act, [reward], next_obs, [float(terminated)]]).astype(np.float32)
+        self.data[self.ptr] = torch.from_numpy(row)
+        self.ptr, self.size = (self.ptr + 1) % self.capacity, min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int):
+        """obs, act, reward, next_obs, terminated of a uniform minibatch."""
+        idx = torch.randint(self.size, (batch_size,), device=self.data.device)
+        obs, act, rew, next_obs, term = self.data[idx].split(self.splits, dim=1)
+        return obs, act, rew.squeeze(1), next_obs, term.squeeze(1)
+
+    def target_variance(self, target_dim: int) -> float:
+        """Mean variance of the auxiliary target (next_obs[:target_dim]) over the stored transitions."""
+        start = sum(self.splits[:3])
+        return self.data[: self.size, start:start + target_dim].var(0).mean().item()
+
+    def state_dict(self):
+        return {"data": self.data[: self.size].cpu(), "ptr": self.ptr}
+
+    def load_state_dict(self, state):
+        self.size, self.ptr = len(state["data"]), state["ptr"]
+        self.data[: self.size] = state["data"].to(self.data.device)
+
+
+class ObsNormalizer(nn.Module):
+    """Running mean and variance of observations (Chan et al.'s parallel update), clipped normalisation.
+
+    Updated between rollouts only, so a rollout and the PPO update on it see the same normalisation.
+    eps = 1e-2, as in the authors' release.
+    """
+
+    def __init__(self, obs_dim: int, clip: float, eps: float = 1e-2):
+        super().__init__()
+        self.clip, self.eps = clip, eps
+        self.register_buffer("mean", torch.zeros(obs_dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(obs_dim, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, obs):
+        obs = obs.to(torch.float64)
+        n, mean, var = obs.shape[0], obs.mean(0), obs.var(0, unbiased=False)
+        total = self.count + n
+        delta = mean - self.mean
+        self.var.copy_((self.var * self.count + var * n + delta.pow(2) * self.count * n / total) / total)
+        self.mean.add_(delta * n / total)
+        self.count.copy_(total)
+
+    def forward(self, obs):
+        z = (obs - self.mean.float()) / (self.var.float() + self.eps).sqrt()
+        return z.clamp(-self.clip, self.clip)
+
+
+def mlp(in_dim: int, hidden: tuple, out_dim: int, out_std: float) -> nn.Sequential:
+    """tanh MLP with orthogonal initialisation (as in PPO's baselines code); last layer scaled by out_std."""
+    sizes, layers = (in_dim, *hidden), []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(a, b), nn.Tanh()]
+    layers.append(nn.Linear(sizes[-1], out_dim))
+    for layer in layers[::2]:
+        nn.init.orthogonal_(layer.weight, out_std if layer is layers[-1] else math.sqrt(2))
+        nn.init.zeros_(layer.bias)
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Gaussian policy on z_o with a state-independent log standard deviation."""
+
+    def __init__(self, in_dim: int, act_dim: int, hidden: tuple, log_std_init: float, action_low, action_high):
+        super().__init__()
+        self.mean = mlp(in_dim, hidden, act_dim, out_std=0.01)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+        self.register_buffer("action_low", torch.as_tensor(action_low, dtype=torch.float32))
+        self.register_buffer("action_high", torch.as_tensor(action_high, dtype=torch.float32))
+
+    def log_prob(self, z_o, action):
+        """log pi(action | z_o), and the policy's entropy."""
+        mean, log_std = self.mean(z_o), self.log_std.expand(action.shape)
+        log_prob = -0.5 * ((action - mean) / log_std.exp()).pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        return log_prob.sum(-1), (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum(-1)
+
+    def sample(self, z_o):
+        mean = self.mean(z_o)
+        action = mean + self.log_std.exp() * torch.randn_like(mean)
+        return action, self.log_prob(z_o, action)[0]
+
+    def deterministic(self, z_o):
+        return self.mean(z_o)
+
+    def clip(self, action):
+        """The action the environment receives; the unclipped one is what PPO's ratios use."""
+        return torch.max(torch.min(action, self.action_high), self.action_low)
+
+
+class Agent:
+    """PPO (clipped surrogate, GAE, advantage normalisation) on OFENet features."""
+
+    def __init__(self, args: Args, obs_dim: int, act_dim: int, action_low, action_high, target_dim: int, device):
+        self.args, self.device = args, device
+        self.use_ofe = not (args.no_ofe or args.same_params)
+        self.learn_aux = self.use_ofe and not args.no_aux  # the OFENet learns its auxiliary task
+        hidden = (args.hidden_dim, args.hidden_dim)
+        if self.use_ofe:  # no action branch: f_pred reads z_o
+            self.feats = OFENet(obs_dim, act_dim, 0 if args.no_aux else target_dim, args.ofe_layers, args.ofe_units,
+                                args.ofe_activation, args.ofe_block, batchnorm=not args.no_bn,
+                                action_branch=False).to(device)
+        else:
+            self.feats = RawFeatures(obs_dim, act_dim).to(device)
+            if args.same_params:
+                ofe = OFENet(obs_dim, act_dim, target_dim, args.ofe_layers, args.ofe_units, args.ofe_activation,
+                             args.ofe_block, batchnorm=not args.no_bn, action_branch=False)
+                hidden = same_params_widths(obs_dim, act_dim, count_params(ofe.phi_o), ofe.dim_z_o, hidden)
+        self.hidden_dims = hidden
+        self.normalizer = ObsNormalizer(obs_dim, args.obs_clip).to(device)
+        self.actor = Actor(self.feats.dim_z_o, act_dim, hidden, args.log_std_init, action_low, action_high).to(device)
+        self.critic = mlp(self.feats.dim_z_o, hidden, 1, out_std=1.0).to(device)
+
+        # Under no-aux the critic's loss trains the OFENet, with the agent's optimiser.
+        params = [*self.actor.parameters(), *self.critic.parameters()]
+        params += list(self.feats.parameters()) if args.no_aux else []
+        self.optimizer = torch.optim.Adam(params, lr=args.learning_rate, fused=True)
+        self.ofe_optimizer = torch.optim.Adam(self.feats.parameters(), lr=args.ofe_lr, fused=True) \
+            if self.learn_aux else None
+        self.ofe_loss = self.feats.aux_loss if self.learn_aux else None
+        if args.compile:
+            self.ofe_loss = compiled(self.ofe_loss) if self.learn_aux else None
+
+    @torch.no_grad()
+    def features(self, obs):
+        """z_o of raw observations: normalised, then through the OFENet in eval() mode."""
+        return self.feats.encode_obs(self.normalizer(torch.as_tensor(obs, dtype=torch.float32, device=self.device)))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        z_o = self.features(obs)
+        return self.actor.clip(self.actor.deterministic(z_o)).cpu().numpy() if deterministic else \
+            self.actor.clip(self.actor.sample(z_o)[0]).cpu().numpy()
+
+    def aux_update(self, batch):
+        """One step on the auxiliary loss: predict the next normalised observation from z_o."""
+        obs, act, _, next_obs, _ = batch
+        obs, next_obs = self.normalizer(obs), self.normalizer(next_obs)
+        self.feats.train()  # batch statistics here, and only here
+        aux_loss = self.ofe_loss(obs, act, next_obs)
+        self.feats.eval()
+        self.ofe_optimizer.zero_grad(set_to_none=True)
+        aux_loss.backward()
+        self.ofe_optimizer.step()
+        return aux_loss.detach()
+
+    def update(self, rollout: dict):
+        """PPO's epochs over one rollout (normalised observations, actions, log-probs, advantages, returns)."""
+        args, n = self.args, len(rollout["obs"])
+        adv = (rollout["adv"] - rollout["adv"].mean()) / (rollout["adv"].std() + 1e-8)  # per rollout
+        losses = RunningMeans()
+        for _ in range(args.update_epochs):
+            for idx in torch.randperm(n, device=self.device).split(args.minibatch_size):
+                obs, act = rollout["obs"][idx], rollout["act"][idx]
+                with torch.no_grad():
+                    z_o = self.feats.encode_obs(obs)
+                if args.no_aux:  # the critic's loss trains the OFENet: its one pass in train() mode
+                    self.feats.train()
+                    z_critic = self.feats.encode_obs(obs)
+                    self.feats.eval()
+                else:
+                    z_critic = z_o
+                log_prob, entropy = self.actor.log_prob(z_o, act)
+                ratio = (log_prob - rollout["logp"][idx]).exp()
+                policy_loss = -torch.min(ratio * adv[idx], ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
+                                         * adv[idx]).mean()
+                value_loss = (self.critic(z_critic).squeeze(-1) - rollout["ret"][idx]).pow(2).mean()
+                self.optimizer.zero_grad(set_to_none=True)
+                (policy_loss + value_loss).backward()
+                self.optimizer.step()
+                with torch.no_grad():
+                    approx_kl = ((ratio - 1) - ratio.log()).mean()
+                    clipfrac = ((ratio - 1).abs() > args.clip_coef).float().mean()
+                losses.add({"policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(),
+                            "entropy": entropy.mean().detach(), "approx_kl": approx_kl, "clipfrac": clipfrac})
+        return {k: v / losses.counts[k] for k, v in losses.sums.items()}
+
+    def modules(self):
+        return {"feats": self.feats, "normalizer": self.normalizer, "actor": self.actor, "critic": self.critic}
+
+    def optimizers(self):
+        opts = {"agent": self.optimizer, "ofe": self.ofe_optimizer}
+        return {k: v for k, v in opts.items() if v is not None}
+
+    def state_dict(self):
+        return {"modules": {k: m.state_dict() for k, m in self.modules().items()},
+                "optimizers": {k: o.state_dict() for k, o in self.optimizers().items()}}
+
+    def load_state_dict(self, state):
+        for k, m in self.modules().items():
+            m.load_state_dict(state["modules"][k])
+        for k, o in self.optimizers().items():
+            o.load_state_dict(state["optimizers"][k])
+
+
+def advantages_and_returns(rew, val, ended, bootstrap, gamma: float, lam: float):
+    """GAE(gamma, lam) advantages and discounted returns-to-go of a rollout, shapes (T, num_envs).
+
+    val[t] = V(o_t); ended[t]: the episode ended after step t; bootstrap[t]: the value that follows step t
+    where the rollout cannot see it: 0 after a termination, V(final observation) after a time-out,
+    V(o_T) after the rollout's last step, and unused otherwise.
+    """
+    adv, ret = torch.zeros_like(rew), torch.zeros_like(rew)
+    next_adv, next_ret = torch.zeros_like(rew[0]), torch.zeros_like(rew[0])
+    for t in reversed(range(len(rew))):
+        # nothing of the next step belongs to this trajectory after an episode's end or the rollout's last step
+        cut = ended[t] if t + 1 < len(rew) else torch.ones_like(ended[t])
+        next_val = torch.where(cut, bootstrap[t], val[t + 1] if t + 1 < len(rew) else bootstrap[t])
+        delta = rew[t] + gamma * next_val - val[t]
+        next_adv = adv[t] = delta + gamma * lam * torch.where(cut, 0.0, next_adv)
+        next_ret = ret[t] = rew[t] + gamma * torch.where(cut, bootstrap[t], next_ret)
+    return adv, ret
+
+
+def env_state(env: gym.Env):
+    """What a resumed run needs to finish the episode under way exactly: for MuJoCo tasks the simulator's
+    integration state, the task's random generator and the time limit's step count; None elsewhere."""
+    import mujoco
+
+    unwrapped, limit = env.unwrapped, env
+    while not hasattr(limit, "_elapsed_steps") and hasattr(limit, "env"):
+        limit = limit.env
+    if not (hasattr(unwrapped, "model") and hasattr(unwrapped, "data")):
+        return None
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    physics = np.empty(mujoco.mj_stateSize(unwrapped.model, spec))
+    mujoco.mj_getState(unwrapped.model, unwrapped.data, physics, spec)
+    return {"physics": physics, "rng": copy.deepcopy(unwrapped.np_random.bit_generator.state),
+            "elapsed_steps": getattr(limit, "_elapsed_steps", None)}
+
+
+def set_env_state(env: gym.Env, state) -> bool:
+    import mujoco
+
+    if state is None:
+        return False
+    env.reset()  # the wrappers' own bookkeeping starts as after a reset; the state below replaces the rest
+    unwrapped, limit = env.unwrapped, env
+    while not hasattr(limit, "_elapsed_steps") and hasattr(limit, "env"):
+        limit = limit.env
+    mujoco.mj_setState(unwrapped.model, unwrapped.data, state["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
+    unwrapped.np_random.bit_generator.state = state["rng"]
+    if state["elapsed_steps"] is not None:
+        limit._elapsed_steps = state["elapsed_steps"]
+    return True
+
+
+class RunningMeans:
+    """Sums of loss tensors between two reports: adding never waits for the device, pop() does, once."""
+
+    def __init__(self):
+        self.sums, self.counts = {}, {}
+
+    def add(self, values: dict):
+        for k, v in values.items():
+            self.sums[k] = self.sums[k] + v if k in self.sums else v.detach().clone()
+            self.counts[k] = self.counts.get(k, 0) + 1
+
+    def pop(self) -> dict:
+        means = {k: v.item() / self.counts[k] for k, v in self.sums.items()}
+        self.sums, self.counts = {}, {}
+        return means
+
+    def state_dict(self):
+        return {"sums": {k: v.item() for k, v in self.sums.items()}, "counts": dict(self.counts)}
+
+    def load_state_dict(self, state, device):
+        self.sums = {k: torch.tensor(v, device=device) for k, v in state["sums"].items()}
+        self.counts = dict(state["counts"])
+
+
+def evaluate(agent: Agent, envs: list, seeds: list):
+    """Returns and lengths of one episode per env with the deterministic policy, all envs stepped together."""
+    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
+    returns, lengths, running = np.zeros(len(envs)), np.zeros(len(envs), dtype=int), np.ones(len(envs), dtype=bool)
+    while running.any():
+        idx = np.flatnonzero(running)
+        for i, action in zip(idx, agent.act(obs[idx], deterministic=True)):
+            obs[i], reward, terminated, truncated, _ = envs[i].step(action)
+            returns[i] += reward
+            lengths[i] += 1
+            running[i] = not (terminated or truncated)
+    return returns, lengths
+
+
+# ---------------- run directory: config, evaluations, checkpoints ----------------
+RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
+CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
+# Arguments that may change when a run is resumed; every other one must match the checkpoint's.
+RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
+                  "eval_frequency", "checkpoint_frequency")
+
+
+def checkpoint_bytes(args: Args, obs_dim: int, act_dim: int) -> int:
+    """A checkpoint's size once the OFENet's replay is full (it dominates): 4 bytes per stored float."""
+    rows = 0 if args.no_ofe or args.same_params or args.no_aux else min(args.ofe_buffer_size, args.total_timesteps)
+    return rows * (2 * obs_dim + act_dim + 2) * 4 + 64 * 2**20
+
+
+def atomic_write(path: str, write):
+    """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def prepare_run_dir(args: Args, needed_bytes: int) -> str:
+    """Check the run directory (results of another run, free disk) before anything in it is replaced."""
+    run_dir = args.output_dir or f"runs/{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    existing = os.path.abspath(run_dir)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        fail(f"cannot create the output directory {run_dir}: {existing} is a file")
+    free = shutil.disk_usage(existing).free
+    if free < needed_bytes:
+        fail(f"{run_dir} has {free / 2**30:.1f} GiB free, less than a checkpoint needs ({needed_bytes / 2**30:.1f} GiB)"
+             "; free space, lower --buffer-size, or pass --checkpoint-frequency 0")
+    if args.resume:
+        if not args.output_dir:
+            fail("--resume needs the --output-dir of the run to continue")
+        if not os.path.isfile(os.path.join(run_dir, "checkpoint.pt")):
+            fail(f"no checkpoint to resume in {run_dir} (is --checkpoint-frequency 0, or did the run end early?)")
+    elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
+        if not args.overwrite:
+            fail(f"{run_dir} holds another run's results: pass --resume to continue it or --overwrite to replace it")
+        for name in os.listdir(run_dir):
+            if name in RESULT_FILES or name.startswith("events.out.tfevents"):
+                os.remove(os.path.join(run_dir, name))
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, ".write-test"), "w"):
+            pass
+        os.remove(os.path.join(run_dir, ".write-test"))
+    except OSError as e:
+        fail(f"cannot write to the output directory {run_dir}: {e.strerror}")
+    return run_dir
+
+
+def load_checkpoint(path: str, args: Args) -> dict:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)  # our own file: it holds RNG states
+        saved = state["args"]
+    except Exception as e:  # a truncated or foreign file fails in many ways
+        fail(f"cannot read the checkpoint {path} ({type(e).__name__}: {e}); start again with --overwrite")
+    changed = [k for k, v in asdict(args).items() if k not in RESUMABLE_ARGS and saved.get(k) != v]
+    if changed:
+        flags = ", ".join("--" + k.replace("_", "-") for k in changed)
+        fail(f"--resume with other settings than the checkpoint's: {flags}")
+    return state
+
+
+def save_checkpoint(path: str, agent: Agent, rb: ReplayBuffer | None, progress: dict, args: Args):
+    for name, m in agent.modules().items():
+        if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
+            fail(f"non-finite {name} weights at step {progress['step']}; the last good checkpoint is kept in {path}")
+    rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+           "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+    state = {"args": asdict(args), "agent": agent.state_dict(), "replay": rb.state_dict() if rb else None, "rng": rng,
+             **progress}
+    atomic_write(path, lambda f: torch.save(state, f))
+
+
+def restore_rng(rng: dict):
+    torch.set_rng_state(rng["torch"])
+    np.random.set_state(rng["numpy"])
+    random.setstate(rng["python"])
+    if rng["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+
+
+class EvaluationLog:
+    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go."""
+
+    def __init__(self, path: str, keep_until: int | None = None):
+        self.path = path
+        rows = []
+        if keep_until is not None and os.path.exists(path):
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["global_step"]) <= keep_until]
+        def write(f):
+            f.write((",".join(CSV_FIELDS) + "\n").encode())
+            for r in rows:
+                f.write((",".join(r[k] for k in CSV_FIELDS) + "\n").encode())
+        atomic_write(path, write)
+
+    def append(self, row: dict):
+        with open(self.path, "a") as f:
+            f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in CSV_FIELDS) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def run_config(args: Args, agent: Agent, env: gym.Env, target_dim: int, device) -> dict:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=os.path.dirname(os.path.abspath(__file__)),
+                                capture_output=True, text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    import mujoco
+    params = {name: count_params(m) for name, m in (("actor", agent.actor), ("critic", agent.critic))}
+    if agent.use_ofe:
+        params.update({f"ofenet_{k}": count_params(m) for k, m in agent.feats.named_children()})
+    return {
+        "args": asdict(args), "command": sys.argv, "git_commit": commit, "device": str(device),
+        "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
+        "target_dim": target_dim if agent.learn_aux else None, "dim_z_o": agent.feats.dim_z_o,
+        "dim_z_oa": agent.feats.dim_z_oa, "hidden_dims": agent.hidden_dims, "parameters": params,
+        "checkpoint_bytes_when_full": checkpoint_bytes(args, env.observation_space.shape[0], env.action_space.shape[0]),
+        "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "gymnasium": gym.__version__,
+                     "mujoco": mujoco.__version__, "numpy": np.__version__},
+    }
+
+
+def check_args(args: Args) -> dict:
+    """Refuse contradictory or impossible settings before anything is built; returns the env kwargs."""
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as e:
+        fail(f"--env-kwargs is not valid JSON ({e.msg}): {args.env_kwargs!r}")
+    if not isinstance(env_kwargs, dict):
+        fail(f"--env-kwargs must be a JSON object, not {args.env_kwargs!r}")
+    ablations = [f for f in ("no_aux", "no_bn", "freeze_ofe") if getattr(args, f)]
+    raw = [f for f in ("no_ofe", "same_params") if getattr(args, f)]
+    if raw and ablations:
+        fail(f"--{raw[0].replace('_', '-')} uses no OFENet, so --{ablations[0].replace('_', '-')} means nothing")
+    if args.no_aux and args.freeze_ofe:
+        fail("--freeze-ofe keeps the OFENet its pre-training gave, and --no-aux has no pre-training")
+    if args.ofe_block == "densenet" and args.ofe_layers > 0 and args.ofe_units % args.ofe_layers:
+        fail(f"--ofe-units ({args.ofe_units}) must be divisible by --ofe-layers ({args.ofe_layers})")
+    if args.ofe_block == "resnet" and args.ofe_layers % 2:
+        fail(f"--ofe-block resnet needs an even --ofe-layers (two per block), not {args.ofe_layers}")
+    for name in ("ofe_layers", "ofe_units", "total_timesteps", "minibatch_size", "ofe_batch_size", "ofe_buffer_size",
+                 "ofe_pretrain_batch_size", "eval_frequency", "eval_episodes", "hidden_dim", "num_envs", "horizon",
+                 "update_epochs"):
+        if getattr(args, name) < 1:
+            fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
+    if args.ofe_pretrain_steps < 0 or args.checkpoint_frequency < 0 or args.learning_starts < 0:
+        fail("--ofe-pretrain-steps, --checkpoint-frequency and --learning-starts must not be negative")
+    if args.resume and args.overwrite:
+        fail("--resume continues a run and --overwrite replaces it: choose one")
+    return env_kwargs
+
+
+def main(args: Args) -> str:
+    """Train one run; returns its directory."""
+    env_kwargs = check_args(args)
+    envs = [make_env(args.env_id, env_kwargs) for _ in range(args.num_envs)]
+    obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
+    target_dim = default_target_dim(envs[0]) if args.ofe_target_dim is None else args.ofe_target_dim
+    if not 1 <= target_dim <= obs_dim:
+        fail(f"--ofe-target-dim must lie in [1, {obs_dim}] for {args.env_id}, not {target_dim}")
+
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.torch_deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
+
+    agent = Agent(args, obs_dim, act_dim, envs[0].action_space.low, envs[0].action_space.high, target_dim, device)
+    random_steps = args.learning_starts if agent.learn_aux else 0  # the random phase feeds pre-training only
+    rb = None
+    if agent.learn_aux:  # the OFENet's own replay of raw transitions, normalised when sampled
+        rows = min(random_steps if args.freeze_ofe else args.ofe_buffer_size, args.total_timesteps) + args.num_envs
+        try:
+            rb = ReplayBuffer(rows, obs_dim, act_dim, device)
+        except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
+            size = checkpoint_bytes(args, obs_dim, act_dim) / 2**30
+            fail(f"no memory for a replay of {rows} transitions ({size:.0f} GiB on {device}); lower --ofe-buffer-size")
+    run_dir = prepare_run_dir(args, checkpoint_bytes(args, obs_dim, act_dim) if args.checkpoint_frequency else 0)
+    ckpt_path = os.path.join(run_dir, "checkpoint.pt")
+
+    progress = {"step": 0, "wall_time": 0.0}
+    log_means, eval_means = RunningMeans(), RunningMeans()  # losses for TensorBoard, aux loss for the CSV
+    ep_return, ep_length = np.zeros(args.num_envs), np.zeros(args.num_envs, dtype=int)
+    if args.resume:
+        state = load_checkpoint(ckpt_path, args)
+        agent.load_state_dict(state["agent"])
+        if rb is not None:
+            rb.load_state_dict(state["replay"])
+        restore_rng(state["rng"])
+        progress = {k: state[k] for k in progress}
+        log_means.load_state_dict(state["log_means"], device)
+        eval_means.load_state_dict(state["eval_means"], device)
+        if all(set_env_state(env, s) for env, s in zip(envs, state["env_states"])):
+            obs, ep_return, ep_length = state["obs"], state["ep_return"], state["ep_length"]
+        else:  # not a MuJoCo task: the episodes under way start again
+            print("resume: this task's state cannot be saved, so its episodes start again", file=sys.stderr)
+            obs = np.stack([env.reset(seed=seed_for(args.seed, 3, progress["step"], i))[0]
+                            for i, env in enumerate(envs)])
+            ep_return[:], ep_length[:] = 0, 0
+    else:
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            json.dump(run_config(args, agent, envs[0], target_dim, device), f, indent=2)
+        obs = np.stack([env.reset(seed=seed_for(args.seed, 0, i))[0] for i, env in enumerate(envs)])
+        for i, env in enumerate(envs):
+            env.action_space.seed(seed_for(args.seed, 2, i))
+    if args.track:
+        try:
+            import wandb
+        except ImportError:
+            fail("--track needs the wandb package: pip install wandb")
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=asdict(args), name=os.path.basename(run_dir), dir=run_dir, resume="allow")
+    from torch.utils.tensorboard import SummaryWriter
+
+    # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
+    writer = SummaryWriter(run_dir, purge_step=progress["step"] + 1 if args.resume else None)
+    evaluations = EvaluationLog(os.path.join(run_dir, "evaluations.csv"), progress["step"] if args.resume else None)
+    eval_envs = [make_env(args.env_id, env_kwargs) for _ in range(args.eval_episodes)]
+    print(f"{run_dir}: {args.env_id}, {'OFENet ' + args.ofe_block if agent.use_ofe else 'raw observations'}, "
+          f"z_o {agent.feats.dim_z_o}-d, {args.num_envs} env(s), {device}", flush=True)
+    t_start, t_interval, step_interval = time.time() - progress["wall_time"], time.time(), progress["step"]
+
+    def env_step(actions):
+        """Step every env; an ended episode is reset at once and its final observation returned apart."""
+        next_obs, final_obs = np.empty_like(obs), np.empty_like(obs)
+        rew, term, trunc = np.zeros(args.num_envs), np.zeros(args.num_envs, bool), np.zeros(args.num_envs, bool)
+        for i, env in enumerate(envs):
+            final_obs[i], rew[i], term[i], trunc[i], _ = env.step(actions[i])
+            ep_return[i] += rew[i]
+            ep_length[i] += 1
+            next_obs[i] = final_obs[i]
+            if term[i] or trunc[i]:
+                writer.add_scalar("charts/episodic_return", ep_return[i], progress["step"] + i + 1)
+                writer.add_scalar("charts/episodic_length", ep_length[i], progress["step"] + i + 1)
+                ep_return[i], ep_length[i] = 0, 0
+                next_obs[i] = env.reset()[0]  # unseeded: the env's generator continues, and checkpoints save it
+        if rb is not None:
+            for i in range(args.num_envs):
+                rb.add(obs[i], actions[i], rew[i], final_obs[i], term[i])
+        return next_obs, final_obs, rew, term, trunc
+
+    def after_steps(step_before):
+        """Evaluate when the step count crosses a multiple of --eval-frequency, and at the end."""
+        nonlocal t_interval, step_interval
+        step = progress["step"]
+        if step // args.eval_frequency == step_before // args.eval_frequency and step < args.total_timesteps:
+            return
+        now = time.time()  # SPS of the training alone: the evaluation comes after
+        sps = (step - step_interval) / (now - t_interval)
+        returns, lengths = evaluate(agent, eval_envs, [seed_for(args.seed, 1, step, i) for i in range(len(eval_envs))])
+        aux_loss = eval_means.pop().get("aux_loss", "")
+        row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+               "length_mean": float(lengths.mean()), "aux_loss": aux_loss, "sps": sps,
+               "wall_time_s": time.time() - t_start}
+        evaluations.append(row)
+        writer.add_scalar("charts/step_score", row["return_mean"], step)
+        writer.add_scalar("charts/SPS", sps, step)
+        eta = (args.total_timesteps - step) / max(sps, 1e-9)
+        aux_text = ""
+        if aux_loss != "":  # a working OFENet explains most of its target's variance
+            target = agent.normalizer(rb.data[: rb.size, sum(rb.splits[:3]):sum(rb.splits[:4])])[:, :target_dim]
+            writer.add_scalar("losses/aux_target_var", target.var(0).mean().item(), step)
+            aux_text = f" | aux loss {aux_loss:.4g} (target variance {target.var(0).mean().item():.4g})"
+        print(f"step {step}/{args.total_timesteps} | {sps:.0f} SPS | step score {row['return_mean']:.1f}"
+              f"{aux_text} | ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}", flush=True)
+        t_interval, step_interval = time.time(), step
+
+    # random phase: uniformly random actions, the OFENet's pre-training data (paper sec. 5.2)
+    while progress["step"] < min(random_steps, args.total_timesteps):
+        obs = env_step(np.stack([env.action_space.sample() for env in envs]))[0]
+        progress["step"] += args.num_envs
+        after_steps(progress["step"] - args.num_envs)
+    if random_steps and not args.resume:
+        agent.normalizer.update(rb.data[: rb.size, : obs_dim])
+        t0 = time.time()
+        losses = [agent.aux_update(rb.sample(args.ofe_pretrain_batch_size)) for _ in range(args.ofe_pretrain_steps)]
+        if losses:
+            writer.add_scalar("losses/aux_loss", losses[-1].item(), progress["step"])
+            print(f"pre-trained the OFENet: {len(losses)} updates, aux loss {losses[0].item():.4g} -> "
+                  f"{losses[-1].item():.4g} in {time.time() - t0:.0f} s", flush=True)
+
+    next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency \
+        if args.checkpoint_frequency else None
+    while progress["step"] < args.total_timesteps:
+        # one rollout of the current policy, OFENet and normaliser: none of them changes until it is used
+        steps = min(args.horizon, math.ceil((args.total_timesteps - progress["step"]) / args.num_envs))
+        roll = {k: [] for k in ("obs", "act", "logp", "rew", "val", "ended", "bootstrap")}
+        raw_obs = []
+        for _ in range(steps):
+            with torch.no_grad():
+                obs_n = agent.normalizer(torch.as_tensor(obs, dtype=torch.float32, device=device))
+                z_o = agent.feats.encode_obs(obs_n)
+                action, logp = agent.actor.sample(z_o)
+                value = agent.critic(z_o).squeeze(-1)
+            raw_obs.append(obs)
+            obs, final_obs, rew, term, trunc = env_step(agent.actor.clip(action).cpu().numpy())
+            bootstrap = torch.zeros(args.num_envs, device=device)
+            if trunc.any():  # a time-out is no termination: its value bootstraps from the final observation
+                with torch.no_grad():
+                    v_final = agent.critic(agent.features(final_obs[trunc])).squeeze(-1)
+                bootstrap[torch.as_tensor(trunc, device=device)] = v_final
+            for k, v in (("obs", obs_n), ("act", action), ("logp", logp), ("val", value), ("bootstrap", bootstrap),
+                         ("rew", torch.as_tensor(rew, dtype=torch.float32, device=device)),
+                         ("ended", torch.as_tensor(term | trunc, device=device))):
+                roll[k].append(v)
+            progress["step"] += args.num_envs
+            after_steps(progress["step"] - args.num_envs)
+        with torch.no_grad():  # the rollout's last step bootstraps from V(o_T) where its episode goes on
+            v_last = agent.critic(agent.features(obs)).squeeze(-1)
+            roll["bootstrap"][-1] = torch.where(roll["ended"][-1], roll["bootstrap"][-1], v_last)
+        roll = {k: torch.stack(v) for k, v in roll.items()}
+        adv, ret = advantages_and_returns(roll["rew"], roll["val"], roll["ended"], roll["bootstrap"],
+                                          args.gamma, args.gae_lambda)
+        flat = lambda x: x.reshape(-1, *x.shape[2:])
+        log_means.add(agent.update({"obs": flat(roll["obs"]), "act": flat(roll["act"]), "logp": flat(roll["logp"]),
+                                    "adv": flat(adv), "ret": flat(ret)}))
+
+        # then the normaliser and the OFENet learn from what was collected, for the next rollout
+        agent.normalizer.update(torch.as_tensor(np.concatenate(raw_obs), dtype=torch.float32, device=device))
+        if agent.learn_aux and not args.freeze_ofe:
+            for _ in range(args.horizon):
+                aux = {"aux_loss": agent.aux_update(rb.sample(args.ofe_batch_size))}
+                log_means.add(aux)
+                eval_means.add(aux)
+
+        means = log_means.pop()  # the one host sync of the rollout
+        bad = [k for k, v in means.items() if not math.isfinite(v)]
+        if bad:
+            kept = f"the last good checkpoint is kept in {ckpt_path}" if os.path.exists(ckpt_path) else \
+                "no checkpoint was written"
+            fail(f"non-finite {', '.join(bad)} in the rollout that ended at step {progress['step']}; {kept}")
+        for k, v in means.items():
+            writer.add_scalar(f"losses/{k}", v, progress["step"])
+
+        # checkpoints fall on rollout boundaries; the envs' simulator states go with them
+        if next_checkpoint and progress["step"] >= next_checkpoint and progress["step"] < args.total_timesteps:
+            progress["wall_time"] = time.time() - t_start
+            save_checkpoint(ckpt_path, agent, rb, {
+                **progress, "log_means": log_means.state_dict(), "eval_means": eval_means.state_dict(),
+                "env_states": [env_state(env) for env in envs], "obs": obs, "ep_return": ep_return,
+                "ep_length": ep_length}, args)
+            next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency
+
+    model = {"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "target_dim": target_dim,
+             "hidden_dims": agent.hidden_dims, **{k: m.state_dict() for k, m in agent.modules().items()}}
+    atomic_write(os.path.join(run_dir, "model.pt"), lambda f: torch.save(model, f))
+    writer.close()
+    for e in envs + eval_envs:
+        e.close()
+    return run_dir
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,)))

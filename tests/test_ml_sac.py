@@ -1,0 +1,79 @@
+"""ml_sac.py: the model network of ML-DDPG on SAC, at the paper's two sizes."""
+
+import copy
+
+import pytest
+import torch
+from conftest import COMMON, read_csv, read_json, run_script, tensorboard_tags
+
+import ml_sac as ml
+
+TINY = [a.replace("--ofe-", "--ml-") for a in COMMON] + ["--batch-size", "64", "--log-frequency", "50"]
+
+
+@pytest.mark.parametrize("spec,dim_z_o", [("third", 5), ("ofe-like", 257), ("12", 12)])
+def test_sizes(spec, dim_z_o):
+    net = ml.ModelNetwork(17, 6, ml.model_size(spec, 17))
+    assert (net.dim_z_o, net.dim_z_oa) == (dim_z_o, dim_z_o + 6)
+    assert net.encode_action(net.encode_obs(torch.randn(3, 17)), torch.randn(3, 6)).shape == (3, dim_z_o + 6)
+    assert net.hidden.out_features == 100 and net.next_z_o.out_features == dim_z_o
+
+
+def test_model_loss_falls_on_real_transitions(random_transitions):
+    torch.manual_seed(0)
+    obs, act, next_obs = random_transitions
+    rew = next_obs[:, 8]  # HalfCheetah's reward is dominated by the forward velocity, observation entry 8
+    net = ml.ModelNetwork(17, 6, ml.model_size("third", 17))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    test = slice(5000, None)
+    with torch.no_grad():
+        first = net.model_loss(obs[test], act[test], rew[test], next_obs[test]).item()
+    for _ in range(1000):
+        idx = torch.randint(5000, (256,))
+        loss = net.model_loss(obs[idx], act[idx], rew[idx], next_obs[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        final = net.model_loss(obs[test], act[test], rew[test], next_obs[test]).item()
+    assert final < 0.2 * first, (first, final)
+
+
+def test_rl_losses_do_not_train_the_model_network():
+    agent = ml.Agent(ml.Args(ml_size="third"), 17, 6, -torch.ones(6), torch.ones(6), "cpu")
+    before = copy.deepcopy(agent.feats.state_dict())
+    g = torch.Generator().manual_seed(0)
+    batch = (torch.randn(32, 17, generator=g), torch.rand(32, 6, generator=g), torch.randn(32, generator=g),
+             torch.randn(32, 17, generator=g), torch.zeros(32))
+    qf = copy.deepcopy(agent.qf.state_dict())
+    agent.update(batch)
+    assert all(torch.equal(v, before[k]) for k, v in agent.feats.state_dict().items())
+    assert not torch.equal(agent.qf.state_dict()["fc1.weight"], qf["fc1.weight"])
+    agent.aux_update(batch)
+    assert not torch.equal(agent.feats.state_dict()["encoder.weight"], before["encoder.weight"])
+
+
+@pytest.mark.parametrize("env_id", ["Walker2d-v4", "Walker2d-v5"])
+@pytest.mark.parametrize("flags", [["--ml-size", "third"], ["--ml-size", "ofe-like"], ["--freeze-model"]])
+def test_smoke(tmp_path, env_id, flags):
+    out = tmp_path / "run"
+    run_script("ml_sac.py", "--env-id", env_id, "--output-dir", out, *TINY, *flags)
+    config = read_json(out / "config.json")
+    expected = {"third": 5, "ofe-like": 257}.get(flags[-1], 5)
+    assert (config["dim_z_o"], config["dim_z_oa"]) == (expected, expected + 6)
+    rows = read_csv(out / "evaluations.csv")
+    assert [int(r["global_step"]) for r in rows] == [150, 300]
+    assert (rows[-1]["aux_loss"] != "") == ("--freeze-model" not in flags)  # the model loss
+    tags = tensorboard_tags(str(out))
+    assert {"charts/step_score", "losses/aux_loss", "losses/qf_loss", "losses/actor_loss"} <= set(tags)
+    assert set(torch.load(out / "model.pt", weights_only=True)) >= {"feats", "actor", "qf", "args"}
+
+
+@pytest.mark.parametrize("flags,expected", [
+    (["--ml-size", "half"], "--ml-size"), (["--env-id", "Walker2d-v9"], "v9"), (["--env-id", "CartPole-v1"], "Box"),
+    (["--env-kwargs", "{bad"], "JSON"), (["--ml-batch-size", "0"], "positive")])
+def test_bad_input(tmp_path, flags, expected):
+    proc = run_script("ml_sac.py", "--output-dir", tmp_path / "run", *TINY, *flags, check=False)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert len(errors) == 1 and expected in errors[0], proc.stderr
