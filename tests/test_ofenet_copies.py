@@ -7,7 +7,7 @@ from conftest import ROOT
 
 START, END = "# ======== OFENet: shared by every script", "# ======== end of the shared OFENet block"
 # The scripts that must carry the block: the test fails if one loses it.
-EXPECTED = {"sac_ofe.py", "td3_ofe.py", "ppo_ofe.py"}
+EXPECTED = {"sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "arch_search.py"}
 
 
 def block(path):

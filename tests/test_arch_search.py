@@ -1,0 +1,114 @@
+"""arch_search.py: a tiny grid end to end, resuming after a kill, the transition cache, best.json."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script
+
+arch = load_script("arch_search.py")
+
+# 2 blocks x 2 layer counts x 2 activations x 2 seeds = 16 runs of a few hundred updates on Hopper
+TINY = ["--env-id", "Hopper-v4", "--train-transitions", "1500", "--test-transitions", "300", "--updates", "150",
+        "--batch-size", "64", "--seeds", "2", "--blocks", "mlp", "densenet", "--layers", "2", "4",
+        "--activations", "swish", "tanh"]
+
+
+@pytest.fixture
+def search(tmp_path):
+    return lambda *flags, check=True: run_script("arch_search.py", *TINY, "--cache-dir", tmp_path / "cache",
+                                                 "--output-dir", tmp_path / "out", *flags, check=check)
+
+
+def test_tiny_grid_end_to_end(tmp_path, search):
+    proc = search("--workers", "2")
+    out = tmp_path / "out"
+    rows = read_csv(out / "scores.csv")
+    assert len(rows) == 16 and list(rows[0]) == list(arch.FIELDS)
+    assert {(r["block"], r["layers"], r["activation"], r["seed"]) for r in rows} == {
+        (b, str(n), a, str(s)) for b in ("mlp", "densenet") for n in (2, 4) for a in ("swish", "tanh") for s in (1, 2)}
+    assert all(float(r["test_loss"]) > 0 and int(r["parameters"]) > 0 for r in rows)
+    ranking = read_csv(out / "ranking.csv")
+    scores = [float(r["score_mean"]) for r in ranking]
+    assert len(ranking) == 8 and scores == sorted(scores)
+    best = read_json(out / "best.json")
+    assert best["flags"] == ["--ofe-block", best["block"], "--ofe-layers", str(best["layers"]),
+                             "--ofe-activation", best["activation"]]
+    assert best["best_densenet"]["block"] == "densenet"
+    assert (out / "scores.png").stat().st_size > 10_000 and "| 1 |" in (out / "ranking.md").read_text()
+    assert "ETA" in proc.stdout
+
+
+def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, search):
+    search()
+    best = read_json(tmp_path / "out" / "best.json")
+    for script in ("sac_ofe.py", "td3_ofe.py"):
+        run_dir = tmp_path / script
+        run_script(script, "--env-id", "Hopper-v4", "--output-dir", run_dir, *TINY_ARGS[script], *best["flags"])
+        config = read_json(run_dir / "config.json")["args"]
+        assert (config["ofe_block"], config["ofe_layers"], config["ofe_activation"]) == \
+            (best["block"], best["layers"], best["activation"])
+
+
+def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
+    cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *TINY, "--cache-dir", str(tmp_path / "cache"),
+           "--output-dir", str(tmp_path / "out")]
+    scores = tmp_path / "out" / "scores.csv"
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    deadline = time.time() + 240
+    while (not scores.exists() or len(read_csv(scores)) < 3) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = read_csv(scores)
+    assert 3 <= len(before) < 16, "the search was not interrupted"
+
+    rerun = run_script("arch_search.py", *TINY, "--cache-dir", tmp_path / "cache", "--output-dir", tmp_path / "out")
+    assert f"{len(before)} already in" in rerun.stdout and "(cached)" in rerun.stdout
+    after = read_csv(scores)
+    keys = [(r["block"], r["layers"], r["activation"], r["seed"]) for r in after]
+    assert len(after) == 16 and len(set(keys)) == 16  # each run once
+    assert after[:len(before)] == before  # what was done is kept, not trained again
+
+
+def test_other_settings_in_the_same_directory_are_refused(tmp_path, search):
+    search("--seeds", "1", "--layers", "2", "--activations", "tanh")
+    proc = search("--updates", "200", check=False)
+    assert proc.returncode != 0 and "other settings" in proc.stderr and "Traceback" not in proc.stderr
+    search("--updates", "200", "--seeds", "1", "--layers", "2", "--activations", "tanh", "--overwrite")
+    assert len(read_csv(tmp_path / "out" / "scores.csv")) == 2
+
+
+def test_a_corrupt_cache_or_scores_row_is_redone(tmp_path, search):
+    search("--seeds", "1", "--layers", "2", "--activations", "tanh")
+    (cached,) = (tmp_path / "cache").iterdir()
+    cached.write_bytes(b"garbage")
+    scores = tmp_path / "out" / "scores.csv"
+    scores.write_text(scores.read_text().splitlines()[0] + "\n" + scores.read_text().splitlines()[1] + "\nmlp,2,ta")
+    proc = search("--seeds", "1", "--layers", "2", "--activations", "tanh")
+    assert "unreadable" in proc.stdout and "collecting again" in proc.stdout
+    assert len(read_csv(tmp_path / "out" / "scores.csv")) >= 2
+
+
+@pytest.mark.parametrize("flags,expected", [(["--env-id", "CartPole-v1"], "Box"), (["--updates", "0"], "positive"),
+                                            (["--blocks", "resnet", "--layers", "3"], "grid is empty")])
+def test_bad_input(search, flags, expected):
+    proc = search(*flags, check=False)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr and len(errors) == 1 and expected in errors[0]
+
+
+def test_growing_replay_samples_only_the_first_n_transitions(monkeypatch):
+    seen = []
+    real = arch.torch.randint
+    monkeypatch.setattr(arch.torch, "randint", lambda high, size: seen.append(high) or real(high, size))
+    arch.DATA.update(train_obs=arch.torch.randn(50, 11), train_act=arch.torch.randn(50, 3),
+                     train_next_obs=arch.torch.randn(50, 11), test_obs=arch.torch.randn(10, 11),
+                     test_act=arch.torch.randn(10, 3), test_next_obs=arch.torch.randn(10, 11), target_dim=11)
+    row = arch.train_one(("densenet", 2, "swish", 1, {"ofe_units": 40, "no_bn": False, "updates": 60,
+                                                     "batch_size": 8, "learning_rate": 3e-4}))
+    assert seen == [min(n, 50) for n in range(1, 61)] and row["test_loss"] > 0
