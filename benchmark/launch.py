@@ -1,0 +1,99 @@
+"""Run a plan's command lines: a local pool of processes, or a Ray cluster for users who outgrow one machine.
+
+Each run writes its output to <run_dir>/log.txt. A run that exits non-zero is reported with the tail of
+that log; the others go on. Local runs die with the harness (a killed harness leaves no orphans behind),
+and their checkpoints let the next harness resume them.
+"""
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def log_tail(path: str, lines: int = 15) -> str:
+    try:
+        with open(path, errors="replace") as f:
+            return "".join(f.readlines()[-lines:])
+    except OSError:
+        return "(no log)"
+
+
+def child_env() -> dict:
+    # One torch thread per run: runs side by side must not oversubscribe the cores.
+    return dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+
+
+def die_with_parent():
+    """In the child, before exec: SIGKILL it when the harness dies (Linux), so no orphan keeps running."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def run_local(runs: list, workers: int, progress) -> dict:
+    """Run up to `workers` commands at once; returns {run key: (return code, seconds, log tail)}."""
+    pending, running, results = list(runs), {}, {}
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                run = pending.pop(0)
+                log = open(os.path.join(run["run_dir"], "log.txt"), "a")
+                proc = subprocess.Popen(run["command"], cwd=ROOT, env=child_env(), stdout=log,
+                                        stderr=subprocess.STDOUT, preexec_fn=die_with_parent)
+                running[proc] = (run, log, time.time())
+                progress("start", run)
+            time.sleep(0.2)
+            for proc in [p for p in running if p.poll() is not None]:
+                run, log, t0 = running.pop(proc)
+                log.close()
+                results[run["key"]] = (proc.returncode, time.time() - t0, log_tail(log.name))
+                progress("end", run, proc.returncode)
+    except KeyboardInterrupt:  # stop the runs; their checkpoints let the same command resume them
+        for proc in running:
+            proc.send_signal(signal.SIGTERM)
+        for proc in running:
+            proc.wait()
+        raise
+    return results
+
+
+def run_ray(runs: list, address: str | None, progress) -> dict:
+    """The same commands as Ray tasks of one CPU each; the results folder must be visible to every node."""
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit("run.py: error: --launcher ray needs Ray: pip install -e '.[ray]'") from None
+    ray.init(address=address, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {k: v for k, v in child_env().items() if k.endswith("_THREADS")}})
+
+    @ray.remote(num_cpus=1)
+    def execute(command, run_dir):
+        t0 = time.time()
+        with open(os.path.join(run_dir, "log.txt"), "a") as log:
+            code = subprocess.run(command, cwd=ROOT, env=child_env(), stdout=log, stderr=subprocess.STDOUT).returncode
+        return code, time.time() - t0, log_tail(os.path.join(run_dir, "log.txt"))
+
+    command = lambda run: [sys.executable if c == run["command"][0] else c for c in run["command"]]
+    futures = {}
+    for run in runs:
+        futures[execute.remote(command(run), run["run_dir"])] = run
+        progress("start", run)
+    results = {}
+    try:
+        while futures:
+            done, _ = ray.wait(list(futures), num_returns=1)
+            run = futures.pop(done[0])
+            try:
+                results[run["key"]] = ray.get(done[0])
+            except ray.exceptions.RayError as e:  # a lost node or worker: the run is a failure, the rest go on
+                results[run["key"]] = (-1, 0.0, f"Ray: {type(e).__name__}: {e}")
+            progress("end", run, results[run["key"]][0])
+    finally:
+        ray.shutdown()
+    return results

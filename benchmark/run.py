@@ -1,0 +1,182 @@
+"""Run a benchmark suite: plan -> launch -> report.
+
+    python benchmark/run.py --suite smoke                      # every script, tiny budgets (CI runs it)
+    python benchmark/run.py --suite quick                      # does a change help or hurt learning? ~1 h
+    python benchmark/run.py --suite paper --dry-run            # Table 1: every command and its cost
+    python benchmark/run.py --suite paper --envs Hopper-v4 --methods sac-ofe sac --seeds 1 2
+    python benchmark/run.py --suite ablation --launcher ray --ray-address auto
+
+Each run is the command line a person would type, with its own --output-dir under --results-dir.
+Running a suite again skips the runs whose evaluations.csv reached their target and resumes the
+unfinished ones from their checkpoints, so a killed harness restarted with the same command goes
+on where it stopped, and a finished suite does no work.
+"""
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import launch  # noqa: E402
+import report  # noqa: E402
+import suites  # noqa: E402
+
+
+@dataclass
+class Args:
+    suite: Literal["smoke", "quick", "paper", "ablation", "dimensionality"] = "smoke"
+    """the suite to run (benchmark/suites.py)"""
+    envs: tuple[str, ...] | None = None
+    """tasks to run instead of the suite's (any Gymnasium ids)"""
+    methods: tuple[str, ...] | None = None
+    """methods of the suite to run (keys of benchmark/suites.py's METHODS; default all of the suite's)"""
+    seeds: tuple[int, ...] | None = None
+    """seeds to run (default 1 to the suite's count)"""
+    total_timesteps: int | None = None
+    """steps per run instead of the suite's, to scale a suite down"""
+    results_dir: str | None = None
+    """where the runs and the report go (default benchmark/results/<suite>)"""
+    dry_run: bool = False
+    """print the plan (every command and the estimated CPU-hours) and run nothing"""
+    workers: int = 0
+    """runs side by side on this machine, one torch thread each (0: one per core)"""
+    launcher: Literal["local", "ray"] = "local"
+    """local processes, or tasks of a Ray cluster (pip install -e '.[ray]')"""
+    ray_address: str | None = None
+    """the Ray cluster to join (default: a new local Ray instance)"""
+
+
+def fail(message: str):
+    raise SystemExit(f"run.py: error: {message}")
+
+
+def results_folder(args: Args) -> str:
+    return os.path.abspath(args.results_dir or os.path.join(launch.ROOT, "benchmark", "results", args.suite))
+
+
+def plan(args: Args) -> list:
+    """Every run of the (filtered) suite: its command line, directory and target steps."""
+    suite = suites.SUITES[args.suite]
+    unknown = [m for m in args.methods or () if m not in suites.METHODS]
+    if unknown:
+        fail(f"unknown method {unknown[0]!r}; the methods are: {', '.join(suites.METHODS)}")
+    if args.seeds is not None and any(s < 1 for s in args.seeds):
+        fail("--seeds must be positive")
+    if args.total_timesteps is not None and args.total_timesteps < 1:
+        fail("--total-timesteps must be positive")
+    results_dir = results_folder(args)
+    steps = args.total_timesteps or suite.total_timesteps
+    runs = []
+    for env_id in args.envs or suite.envs:
+        for key in args.methods or suite.methods:
+            method = suites.METHODS[key]
+            for seed in args.seeds or range(1, suite.seeds + 1):
+                run_dir = os.path.join(results_dir, env_id, key, f"seed{seed}")
+                flags = list(method.flags) + list(suites.ENV_FLAGS.get(env_id, ()))
+                depth = suites.OFE_DEPTH.get(env_id.split("-")[0])
+                if method.ofe_depth and depth:
+                    flags += ["--ofe-layers", str(depth)]
+                flags += list(suite.flags) + list(suite.script_flags.get(method.script, ()))
+                command = [sys.executable, os.path.join(launch.ROOT, method.script), "--env-id", env_id,
+                           "--seed", str(seed),
+                           "--total-timesteps", str(steps), "--checkpoint-frequency", str(suite.checkpoint_frequency),
+                           "--threads", "1", *flags, "--output-dir", run_dir]
+                runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
+                             "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
+                             "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,
+                             "cost_s": steps / suites.estimated_sps(method)})
+    return runs
+
+
+def status(run: dict) -> str:
+    """finished (its evaluations reached the target), resumable (a checkpoint), or new."""
+    csv_path = os.path.join(run["run_dir"], "evaluations.csv")
+    try:
+        with open(csv_path) as f:
+            last = f.read().strip().splitlines()[-1].split(",")[0]
+        if int(last) >= run["steps"]:
+            return "finished"
+    except (OSError, IndexError, ValueError):
+        pass
+    return "resumable" if os.path.exists(os.path.join(run["run_dir"], "checkpoint.pt")) else "new"
+
+
+def atomic_json(path: str, obj):
+    with open(path + ".tmp", "w") as f:
+        json.dump(obj, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(path + ".tmp", path)
+
+
+def main(args: Args) -> int:
+    runs = plan(args)
+    results_dir = results_folder(args)
+    states = {run["key"]: status(run) for run in runs}
+    todo = [run for run in runs if states[run["key"]] != "finished"]
+    hours = sum(run["cost_s"] for run in todo) / 3600
+    workers = args.workers or os.cpu_count() or 1
+    print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo)} finished already, {len(todo)} to run "
+          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers)", flush=True)
+    if args.dry_run:
+        for run in runs:
+            print(f"[{states[run['key']]}] {' '.join(run['command'][1:])}")
+        return 0
+    if not todo:
+        report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),
+                      title=f"Suite {args.suite}")
+        return 0
+
+    for run in todo:  # resume from a checkpoint, else start again from nothing
+        os.makedirs(run["run_dir"], exist_ok=True)
+        run["command"] = run["command"] + (["--resume"] if states[run["key"]] == "resumable" else ["--overwrite"])
+        atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
+            "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")} | {"suite": args.suite})
+
+    t0, counts, cost_done = time.time(), {"running": 0, "done": 0, "failed": 0}, 0.0
+    busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
+    total_cost = sum(run["cost_s"] for run in todo)
+
+    def progress(event, run, code=None):
+        nonlocal cost_done
+        if event == "start":
+            counts["running"] += 1
+            word = "resume" if "--resume" in run["command"] else "start"
+        else:
+            counts["running"] -= 1
+            counts["done" if code == 0 else "failed"] += 1
+            cost_done += run["cost_s"]
+            word = "done" if code == 0 else f"FAILED ({code})"
+        elapsed = time.time() - t0
+        eta = elapsed / cost_done * (total_cost - cost_done) if cost_done else total_cost / workers
+        print(f"[{counts['done']}/{len(todo)} done | {counts['running']} {busy} | {counts['failed']} failed | "
+              f"ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}] {word}: {run['key']}", flush=True)
+
+    if args.launcher == "ray":
+        results = launch.run_ray(todo, args.ray_address, progress)
+    else:
+        results = launch.run_local(todo, workers, progress)
+
+    failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail) in results.items() if code != 0}
+    atomic_json(os.path.join(results_dir, "summary.json"), {
+        "suite": args.suite, "args": asdict(args), "runs": len(runs), "ran": len(todo), "failed": len(failures),
+        "seconds": round(time.time() - t0, 1), "failures": failures,
+        "durations_s": {key: round(seconds, 1) for key, (_, seconds, _) in results.items()}})
+    report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),
+                  title=f"Suite {args.suite}")
+    if failures:
+        print(f"\n{len(failures)} of {len(todo)} runs failed:", file=sys.stderr)
+        for key, failure in failures.items():
+            print(f"--- {key} (exit {failure['returncode']}), last lines of its log:\n{failure['log_tail']}",
+                  file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,))))

@@ -1,0 +1,96 @@
+"""The benchmark suites, as plain data: which script, flags, tasks, seeds and budget each run gets.
+
+A run's command line is what a person would type: `python <script> --env-id <env> --seed <s>
+--total-timesteps <T> <method flags> <task flags> <suite flags> --output-dir <results>/<env>/<method>/seed<s>`.
+"""
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Method:
+    label: str  # as the paper's tables name it
+    script: str
+    flags: tuple = ()
+    algo: str = ""  # SAC, TD3 or PPO: OFE/raw ratios pair methods of one algorithm
+    role: str = ""  # "ofe" or "raw" for the ratio; "" for neither
+    ofe_depth: bool = True  # takes the paper's per-task OFENet depth (--ofe-layers)
+
+
+METHODS = {
+    "sac-ofe": Method("SAC (OFE)", "sac_ofe.py", (), "SAC", "ofe"),
+    "sac": Method("SAC", "sac_ofe.py", ("--no-ofe",), "SAC", "raw", ofe_depth=False),
+    "ml-sac-third": Method("ML-SAC (1/3)", "ml_sac.py", ("--ml-size", "third"), "SAC", ofe_depth=False),
+    "ml-sac-ofe-like": Method("ML-SAC (OFE like)", "ml_sac.py", ("--ml-size", "ofe-like"), "SAC", ofe_depth=False),
+    "td3-ofe": Method("TD3 (OFE)", "td3_ofe.py", (), "TD3", "ofe"),
+    "td3": Method("TD3", "td3_ofe.py", ("--no-ofe",), "TD3", "raw", ofe_depth=False),
+    "ppo-ofe": Method("PPO (OFE)", "ppo_ofe.py", (), "PPO", "ofe"),
+    "ppo": Method("PPO", "ppo_ofe.py", ("--no-ofe",), "PPO", "raw", ofe_depth=False),
+    # Figure 4: the ablations of SAC (OFE) on Ant
+    "sac-no-aux": Method("SAC no-aux", "sac_ofe.py", ("--no-aux",), "SAC"),
+    "sac-no-bn": Method("SAC no-bn", "sac_ofe.py", ("--no-bn",), "SAC"),
+    "sac-same-params": Method("SAC same-params", "sac_ofe.py", ("--same-params",), "SAC"),
+    "sac-freeze-ofe": Method("SAC freeze-ofe", "sac_ofe.py", ("--freeze-ofe",), "SAC"),
+}
+# Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah
+for units in (4, 8, 16, 32, 64, 128):
+    METHODS[f"sac-ofe-u{units}"] = Method(f"OFE {units}x8", "sac_ofe.py", ("--ofe-layers", "8", "--ofe-units",
+                                                                            str(8 * units)), "SAC", ofe_depth=False)
+
+# The paper's appendix: the DenseNet depth its architecture search chose per task (all Swish).
+OFE_DEPTH = {"Hopper": 6, "Walker2d": 6, "HalfCheetah": 8, "Ant": 6, "Humanoid": 8}
+# The paper's Ant observation is 111-d, contact forces included: Ant-v4 gives it with this option.
+ENV_FLAGS = {"Ant-v4": ("--env-kwargs", '{"use_contact_forces": true}')}
+
+# Tiny budgets for the smoke suite: every phase of every script in seconds.
+_TINY = ("--learning-starts", "200", "--ofe-pretrain-steps", "50", "--eval-frequency", "200", "--eval-episodes", "2")
+SMOKE_FLAGS = {
+    "sac_ofe.py": _TINY + ("--batch-size", "64", "--ofe-batch-size", "64"),
+    "td3_ofe.py": _TINY + ("--batch-size", "64", "--ofe-batch-size", "64"),
+    "ppo_ofe.py": _TINY + ("--horizon", "200", "--minibatch-size", "64", "--update-epochs", "2"),
+    "ml_sac.py": tuple(f.replace("--ofe-", "--ml-") for f in _TINY) + ("--batch-size", "64", "--ml-batch-size", "64"),
+}
+
+
+@dataclass(frozen=True)
+class Suite:
+    description: str
+    envs: tuple
+    methods: tuple
+    seeds: int
+    total_timesteps: int
+    window: int = 100_000  # actual score: mean step score over the last `window` steps
+    flags: tuple = ()  # for every run
+    script_flags: dict = field(default_factory=dict)  # per script
+    checkpoint_frequency: int = 50_000
+
+
+SUITES = {
+    "smoke": Suite("every script and a few flags on Hopper-v4, tiny budgets: a minute or two",
+                   ("Hopper-v4",), ("sac-ofe", "sac", "sac-no-bn", "td3-ofe", "ppo-ofe", "ml-sac-third"), 2, 600,
+                   window=400, script_flags=SMOKE_FLAGS, checkpoint_frequency=300),
+    "quick": Suite("SAC (OFE) against SAC on HalfCheetah-v4 and Hopper-v4, 30k steps: about an hour on 2 cores",
+                   ("HalfCheetah-v4", "Hopper-v4"), ("sac-ofe", "sac"), 3, 30_000, window=10_000,
+                   flags=("--learning-starts", "5000", "--ofe-pretrain-steps", "5000", "--eval-frequency", "2500"),
+                   checkpoint_frequency=10_000),
+    "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
+                   ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
+                   ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,
+                   1_000_000),
+    "ablation": Suite("Figure 4: SAC (OFE) on Ant-v4 and its ablations, five seeds x 1M steps", ("Ant-v4",),
+                      ("sac-ofe", "sac-no-aux", "sac-no-bn", "sac-same-params", "sac-freeze-ofe", "sac"), 5,
+                      1_000_000),
+    "dimensionality": Suite("Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah-v4, five seeds",
+                            ("HalfCheetah-v4",), tuple(f"sac-ofe-u{u}" for u in (4, 8, 16, 32, 64, 128)), 5,
+                            1_000_000),
+}
+
+# Env steps per second of one run with one torch thread, two runs side by side on this project's 2-core Xeon
+# (benchmark/throughput.py measures them; these are rounded), for --dry-run's estimate of CPU-hours.
+EST_SPS = {"sac_ofe.py": 30, "td3_ofe.py": 35, "ppo_ofe.py": 170, "ml_sac.py": 70}
+EST_SPS_RAW = {"sac_ofe.py": 90, "td3_ofe.py": 100, "ppo_ofe.py": 1500}
+
+
+def estimated_sps(method: Method) -> float:
+    raw = "--no-ofe" in method.flags or "--same-params" in method.flags
+    return (EST_SPS_RAW if raw else EST_SPS).get(method.script, 30)
