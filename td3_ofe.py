@@ -121,7 +121,8 @@ class Args:
     output_dir: str | None = None
     """run directory (default: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
     checkpoint_frequency: int = 50_000
-    """steps between checkpoints of the whole training state, replay included (0: none)"""
+    """steps between checkpoints of the whole training state (0: none); the replay dominates their size, (2 obs_dim +
+    act_dim + 2) x 4 bytes a transition: 108 MB for Hopper, 0.9 GB for Ant (111-d), 3.1 GB for Humanoid at 1M"""
     resume: bool = False
     """continue the run in --output-dir from its checkpoint"""
     overwrite: bool = False

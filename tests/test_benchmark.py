@@ -153,3 +153,14 @@ def test_report_command_refuses_a_missing_folder(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "report.py"), str(tmp_path / "nope")],
                           capture_output=True, text=True)
     assert proc.returncode != 0 and "no such folder" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_throughput_quick_mode_times_every_script(tmp_path):
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "throughput.py"), "--quick", "--output",
+                           str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    results = read_json(tmp_path / "throughput.json")["results"]
+    assert set(results) == {"sac_ofe.py OFE", "sac_ofe.py raw", "td3_ofe.py OFE", "td3_ofe.py raw", "ppo_ofe.py OFE",
+                            "ppo_ofe.py raw", "ml_sac.py model net 1/3"}
+    assert all(r["sps_median"] > 0 and r["peak_mib"][0] > 100 for r in results.values())
+    assert "| sac_ofe.py OFE |" in (tmp_path / "throughput.md").read_text()

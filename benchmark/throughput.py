@@ -1,0 +1,210 @@
+"""Speed tables: environment steps per second of each script's learning phase, and peak memory.
+
+    python benchmark/throughput.py                        # main table: every script, OFE and raw, eager and compiled
+    python benchmark/throughput.py --scaling              # SPS against observation size, OFENet depth and width
+    python benchmark/throughput.py --cleanrl-dir ../cleanrl   # CleanRL's SAC side by side, as the reference
+    python benchmark/throughput.py --quick                # a few seconds per config (CI runs this)
+
+Each config runs as a subprocess of the script itself, as a person would run it, with evaluation out
+of the timed interval: the script's evaluations.csv gives the SPS of an interval that holds learning
+steps only (for PPO, whole rollouts with their updates and auxiliary updates). Configs are run
+interleaved, --repeats times, and the median is reported; ratios compare medians of one invocation.
+Absolute figures belong to the machine that printed them.
+"""
+
+import csv
+import json
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+import tyro
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@dataclass
+class Args:
+    steps: int = 2000
+    """learning steps in each timed interval (PPO: whole rollouts of --horizon)"""
+    repeats: int = 3
+    """interleaved repeats of every config; the median is reported"""
+    threads: int = 2
+    """torch threads of each run"""
+    env_id: str = "Hopper-v4"
+    """task of the main table"""
+    scripts: tuple[str, ...] = ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")
+    """scripts of the main table"""
+    compile: bool = True
+    """also time --compile"""
+    scaling: bool = False
+    """time sac_ofe.py against observation size, OFENet depth and OFENet width instead"""
+    cleanrl_dir: str | None = None
+    """a CleanRL checkout: time its cleanrl/sac_continuous_action.py on the same task, side by side"""
+    cuda: bool = False
+    """pass --cuda to the scripts (CleanRL then runs on CUDA too)"""
+    horizon: int = 2048
+    """PPO's rollout length for its timings"""
+    quick: bool = False
+    """200 steps, one repeat, one thread, eager only: checks that every config runs (CI)"""
+    output: str = "benchmark/results/throughput"
+    """folder of throughput.json and throughput.csv"""
+
+
+def run_child(cmd: list, env: dict, cwd: str) -> tuple:
+    """Run a command; returns (return code, peak resident memory in MiB, output)."""
+    with tempfile.TemporaryFile(mode="w+") as out:
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        return proc.returncode, usage.ru_maxrss / 1024, out.read()
+
+
+def measure_script(cfg: dict, args: Args) -> tuple:
+    """SPS of the learning phase and peak MiB of one run of one of our scripts."""
+    steps, script = cfg["steps"], cfg["script"]
+    with tempfile.TemporaryDirectory() as tmp:
+        common = ["--env-id", cfg["env_id"], "--threads", str(args.threads), "--checkpoint-frequency", "0",
+                  "--eval-episodes", "1", "--output-dir", os.path.join(tmp, "run"), *cfg["flags"]]
+        if args.cuda:
+            common.append("--cuda")
+        if script == "ppo_ofe.py":  # evaluations at k and 2k rollouts past the random phase: k whole rollouts between
+            h = min(args.horizon, steps)
+            k = max(1, steps // h)
+            random_steps = (k - 1) * h
+            common += ["--horizon", str(h), "--learning-starts", str(random_steps), "--ofe-pretrain-steps", "100",
+                       "--total-timesteps", str(random_steps + (k + 1) * h), "--eval-frequency", str(k * h)]
+        else:  # the random phase, then `steps` learning steps between the first and the second evaluation
+            pretrain = "--ml-pretrain-steps" if script == "ml_sac.py" else "--ofe-pretrain-steps"
+            common += ["--learning-starts", str(steps), pretrain, "100", "--total-timesteps", str(2 * steps),
+                       "--eval-frequency", str(steps)]
+        env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), PYTHONWARNINGS="ignore")
+        code, peak, output = run_child([sys.executable, os.path.join(ROOT, script), *common], env, ROOT)
+        if code != 0:
+            raise RuntimeError(f"{script} {' '.join(common)} exited {code}:\n{output[-1500:]}")
+        with open(os.path.join(tmp, "run", "evaluations.csv")) as f:
+            rows = list(csv.DictReader(f))
+        return float(rows[1]["sps"]), peak
+
+
+def measure_cleanrl(cfg: dict, args: Args) -> tuple:
+    """SPS of CleanRL's SAC during learning, from two of its cumulative SPS prints, and its peak MiB."""
+    script = os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")
+    start, steps = 5000, cfg["steps"]
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, script, "--env-id", cfg["env_id"], "--total-timesteps", str(start + steps + 200),
+               "--learning-starts", str(start)] + ([] if args.cuda else ["--no-cuda"])
+        env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), PYTHONWARNINGS="ignore",
+                   PYTHONPATH=os.path.abspath(args.cleanrl_dir))
+        code, peak, output = run_child(cmd, env, tmp)
+        # CleanRL prints int(global_step / elapsed) every 100 steps after learning_starts (5100, 5200, ...)
+        sps = [int(m) for m in re.findall(r"^SPS: (\d+)", output, re.M)]
+        if len(sps) < 10:
+            raise RuntimeError(f"CleanRL printed {len(sps)} SPS lines (exit {code}):\n{output[-1500:]}")
+        at = [start + 100 * (i + 1) for i in range(len(sps))]
+        i, j = 3, len(sps) - 1  # skip the first prints: warm-up of the first updates
+        return (at[j] - at[i]) / (at[j] / sps[j] - at[i] / sps[i]), peak
+
+
+def main_configs(args: Args) -> list:
+    configs = []
+    for script in args.scripts:
+        modes = [("OFE", [])] if script == "ml_sac.py" else [("OFE", []), ("raw", ["--no-ofe"])]
+        if script == "ml_sac.py":
+            modes = [("model net 1/3", ["--ml-size", "third"])]
+        for mode, flags in modes:
+            for compiled in ([False, True] if args.compile else [False]):
+                name = f"{script} {mode}{' compiled' if compiled else ''}"
+                configs.append({"name": name, "script": script, "env_id": args.env_id, "steps": args.steps,
+                                "flags": flags + (["--compile"] if compiled else [])})
+    if args.cleanrl_dir:
+        configs.append({"name": "CleanRL sac_continuous_action.py", "script": "cleanrl", "env_id": args.env_id,
+                        "steps": args.steps, "flags": []})
+    return configs
+
+
+def scaling_configs(args: Args) -> list:
+    configs = []
+    for env_id, kwargs, label in (("Hopper-v4", None, "Hopper 11-d"), ("Ant-v4", None, "Ant-v4 27-d"),
+                                  ("Ant-v4", '{"use_contact_forces": true}', "Ant-v4 111-d"),
+                                  ("Humanoid-v4", None, "Humanoid-v4 376-d")):
+        env_flags = ["--env-kwargs", kwargs] if kwargs else []
+        for mode, flags in (("OFE", []), ("raw", ["--no-ofe"])):
+            configs.append({"name": f"obs {label} {mode}", "script": "sac_ofe.py", "env_id": env_id,
+                            "steps": args.steps, "flags": env_flags + flags})
+    for layers in (2, 4, 6, 8):
+        configs.append({"name": f"depth {layers} layers x 240", "script": "sac_ofe.py", "env_id": args.env_id,
+                        "steps": args.steps, "flags": ["--ofe-layers", str(layers)]})
+    for units in (4, 8, 16, 32, 64, 128):
+        configs.append({"name": f"width 8 layers x {units} units", "script": "sac_ofe.py", "env_id": args.env_id,
+                        "steps": args.steps, "flags": ["--ofe-layers", "8", "--ofe-units", str(8 * units)]})
+    return configs
+
+
+def table(results: dict, reference: str | None) -> str:
+    head = f"| config | SPS (median) | SPS range | peak MiB |{' ratio to ' + reference + ' |' if reference else ''}"
+    lines = [head, "| --- | ---: | --- | ---: |" + (" ---: |" if reference else "")]
+    ref = statistics.median(results[reference]["sps"]) if reference in results else None
+    for name, r in results.items():
+        med = statistics.median(r["sps"])
+        ratio = f" {med / ref:.2f} |" if ref else ""
+        lines.append(f"| {name} | {med:.1f} | {min(r['sps']):.1f} - {max(r['sps']):.1f} | {max(r['peak_mib']):.0f} |"
+                     + ratio)
+    return "\n".join(lines)
+
+
+def main(args: Args) -> int:
+    if args.quick:
+        args.steps, args.repeats, args.compile, args.horizon, args.threads = 200, 1, False, 200, 1
+        args.scaling = False
+    if args.cleanrl_dir and not os.path.exists(os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")):
+        raise SystemExit(f"throughput.py: error: no cleanrl/sac_continuous_action.py in {args.cleanrl_dir}")
+    configs = scaling_configs(args) if args.scaling else main_configs(args)
+    results = {cfg["name"]: {"sps": [], "peak_mib": [], "config": cfg} for cfg in configs}
+    t0 = time.time()
+    for repeat in range(args.repeats):  # interleaved: every config once per round
+        for cfg in configs:
+            measure = measure_cleanrl if cfg["script"] == "cleanrl" else measure_script
+            sps, peak = measure(cfg, args)
+            results[cfg["name"]]["sps"].append(sps)
+            results[cfg["name"]]["peak_mib"].append(peak)
+            print(f"[round {repeat + 1}/{args.repeats}, {time.time() - t0:.0f} s] {cfg['name']}: {sps:.1f} SPS, "
+                  f"peak {peak:.0f} MiB", flush=True)
+    reference = "CleanRL sac_continuous_action.py" if args.cleanrl_dir and not args.scaling else \
+        ("obs Hopper 11-d raw" if args.scaling else None)
+    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {args.threads} torch threads"
+    try:
+        with open("/proc/cpuinfo") as f:
+            machine = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name")) + \
+                f", {os.cpu_count()} cores, {args.threads} torch threads per run"
+    except (OSError, StopIteration):
+        pass
+    text = table(results, reference)
+    print(f"\n{machine}; {args.steps} learning steps per timing, median of {args.repeats}\n\n{text}")
+    os.makedirs(args.output, exist_ok=True)
+    name = "scaling" if args.scaling else "throughput"
+    out = {"machine": machine, "args": vars(args), "date": time.strftime("%Y-%m-%d"),
+           "results": {k: {"sps": v["sps"], "sps_median": statistics.median(v["sps"]), "peak_mib": v["peak_mib"],
+                           "command_flags": v["config"]["flags"], "script": v["config"]["script"],
+                           "env_id": v["config"]["env_id"]} for k, v in results.items()}}
+    for path, content in ((f"{name}.json", json.dumps(out, indent=2)), (f"{name}.md", f"{machine}\n\n{text}\n")):
+        with open(os.path.join(args.output, path + ".tmp"), "w") as f:
+            f.write(content)
+        os.replace(os.path.join(args.output, path + ".tmp"), os.path.join(args.output, path))
+    with open(os.path.join(args.output, f"{name}.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["config", "sps_median", "sps_min", "sps_max", "peak_mib"])
+        for k, v in results.items():
+            w.writerow([k, statistics.median(v["sps"]), min(v["sps"]), max(v["sps"]), max(v["peak_mib"])])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,))))

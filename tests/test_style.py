@@ -1,0 +1,30 @@
+"""The house rules a reader relies on: every flag documented, no script importing another."""
+
+import ast
+import os
+
+import pytest
+from conftest import ROOT
+
+SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py", "arch_search.py", "benchmark/run.py",
+           "benchmark/throughput.py"]
+
+
+@pytest.mark.parametrize("path", SCRIPTS)
+def test_every_args_field_has_a_docstring(path):
+    tree = ast.parse(open(os.path.join(ROOT, path)).read())
+    (args,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
+    body = args.body
+    fields = [i for i, n in enumerate(body) if isinstance(n, ast.AnnAssign)]
+    missing = [body[i].target.id for i in fields if not (i + 1 < len(body) and isinstance(body[i + 1], ast.Expr)
+                                                        and isinstance(body[i + 1].value, ast.Constant))]
+    assert fields and not missing, f"{path}: no docstring under {missing}"
+
+
+@pytest.mark.parametrize("path", SCRIPTS[:5])
+def test_scripts_import_no_other_script(path):
+    tree = ast.parse(open(os.path.join(ROOT, path)).read())
+    imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    local = {p[:-3] for p in os.listdir(ROOT) if p.endswith(".py")} | {"benchmark", "tests"}
+    assert not imported & local, f"{path} imports {imported & local}"
