@@ -1,7 +1,7 @@
-"""Bad input: one clear line on stderr, a non-zero exit, no traceback, and nothing earlier lost."""
+"""Bad input: one clear line, a non-zero exit, no traceback, and nothing built or lost before it."""
 
 import pytest
-from conftest import TINY_ARGS, run_script
+from conftest import TINY_ARGS, load_script, run_script
 
 BAD = {
     "unknown env": (["--env-id", "Hoper-v4"], "Did you mean: `Hopper`"),
@@ -19,19 +19,35 @@ BAD = {
     "resume and overwrite": (["--resume", "--overwrite"], "choose one"),
     "zero layers": (["--ofe-layers", "0"], "positive"),
 }
+SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py"]
+
+
+def parse(script, flags, tmp_path):
+    import tyro
+
+    m = load_script(script)
+    return m, tyro.cli(m.Args, args=[*TINY_ARGS[script], "--output-dir", str(tmp_path / "run"), *flags],
+                       config=(tyro.conf.FlagCreatePairsOff,))
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-@pytest.mark.parametrize("script", sorted(TINY_ARGS))
-def test_bad_input_gives_one_clear_line(tmp_path, script, case):
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_bad_input_is_one_clear_line(tmp_path, script, case):
     flags, expected = BAD[case]
-    proc = run_script(script, "--output-dir", tmp_path / "run", *TINY_ARGS[script], *flags, check=False)
-    assert proc.returncode != 0
-    assert "Traceback" not in proc.stderr
-    # Gymnasium's own deprecation warning for v4 tasks may precede it; the error itself is one line.
-    lines = [line for line in proc.stderr.splitlines() if line.strip() and not is_gym_warning(line)]
-    assert len(lines) == 1 and "error:" in lines[0] and expected in lines[0], proc.stderr
+    m, args = parse(script, flags, tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        m.main(args)
+    message = str(exit_info.value)
+    assert message.startswith(f"{script}: error: ") and expected in message and "\n" not in message
+    assert not (tmp_path / "run" / "evaluations.csv").exists()
 
 
-def is_gym_warning(line):
-    return "DeprecationWarning" in line or line.strip() == "logger.deprecation("
+@pytest.mark.parametrize("script", SCRIPTS + ["ml_sac.py"])
+def test_the_command_line_shows_the_line_and_exits_non_zero(tmp_path, script):
+    proc = run_script(script, "--output-dir", tmp_path / "run", *TINY_ARGS[script], "--env-id", "Hoper-v4",
+                      check=False)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    # Gymnasium's own deprecation warnings may precede it; the error itself is one line
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert errors == [f"{script}: error: cannot make 'Hoper-v4': Environment `Hoper` doesn't exist. "
+                      "Did you mean: `Hopper`?"]

@@ -4,11 +4,11 @@ import copy
 
 import pytest
 import torch
-from conftest import COMMON, read_csv, read_json, run_script, tensorboard_tags
+from conftest import TINY_ARGS, read_csv, read_json, run_script, tensorboard_tags
 
 import ml_sac as ml
 
-TINY = [a.replace("--ofe-", "--ml-") for a in COMMON] + ["--batch-size", "64", "--log-frequency", "50"]
+TINY = TINY_ARGS["ml_sac.py"]
 
 
 @pytest.mark.parametrize("spec,dim_z_o", [("third", 5), ("ofe-like", 257), ("12", 12)])

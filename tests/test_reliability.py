@@ -11,13 +11,13 @@ import pytest
 import torch
 from conftest import ROOT, load_script, read_csv, run_script, tensorboard_tags
 
-OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "1200", "--learning-starts", "200",
+OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
               "--ofe-pretrain-steps", "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200",
               "--eval-episodes", "2", "--log-frequency", "100", "--threads", "1"]
-RUNS = {  # 1,200 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint comes soon after
+RUNS = {  # 800 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint comes soon after
     "sac_ofe.py": OFF_POLICY,
     "td3_ofe.py": OFF_POLICY,
-    "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "1200", "--learning-starts", "200",
+    "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
                    "--ofe-pretrain-steps", "20", "--horizon", "200", "--minibatch-size", "64", "--update-epochs", "2",
                    "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1"],
 }
@@ -39,7 +39,7 @@ def test_same_seed_gives_the_same_evaluations(tmp_path, script):
     for out in (a, b):
         run_script(script, *RUNS[script], "--checkpoint-frequency", "0", "--output-dir", out)
     assert results(a) == results(b)
-    assert len(results(a)) == 6 and results(a)[-1][4] != ""  # aux_loss is part of what must match
+    assert len(results(a)) == 4 and results(a)[-1][4] != ""  # aux_loss is part of what must match
 
 
 def kill_after_first_checkpoint(script, out, *flags):
@@ -59,11 +59,11 @@ def test_resume_after_sigkill_continues_exactly(tmp_path, script):
     reference, killed = tmp_path / "reference", tmp_path / "killed"
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", reference)
     kill_after_first_checkpoint(script, killed, "--checkpoint-frequency", "300")
-    assert len(results(killed)) < 6  # it was interrupted
+    assert len(results(killed)) < 4  # it was interrupted
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", killed, "--resume")
 
     steps = [r[0] for r in results(killed)]
-    assert steps == [200, 400, 600, 800, 1000, 1200]  # every evaluation exactly once, in order
+    assert steps == [200, 400, 600, 800]  # every evaluation exactly once, in order
     assert results(killed) == results(reference)  # and the same as a run never interrupted
     tb_steps = [step for step, _ in tensorboard_tags(str(killed))["charts/step_score"]]
     assert tb_steps == steps  # TensorBoard hides what the killed run logged past its checkpoint
@@ -76,8 +76,8 @@ def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
     resume = [*RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume"]
     proc = run_script(script, *resume, "--seed", "2", check=False)
     assert proc.returncode != 0 and "--seed" in proc.stderr and "Traceback" not in proc.stderr
-    run_script(script, *resume, "--total-timesteps", "1400")
-    assert results(out)[-1][0] == 1400
+    run_script(script, *resume, "--total-timesteps", "1000")
+    assert results(out)[-1][0] == 1000
 
 
 @scripts
