@@ -2,27 +2,45 @@
 
 import copy
 
+import pytest
 import torch
+from conftest import load_script
 
-import sac_ofe as s
 
-
-def test_compiled_and_eager_updates_agree():
+def agents(script, **kw):
+    m = load_script(script)
+    target = () if script == "ml_sac.py" else (11,)
+    make = lambda compile: m.Agent(m.Args(compile=compile, **kw), 11, 3, -torch.ones(3), torch.ones(3), *target,
+                                   "cpu")
     torch.manual_seed(0)
-    eager = s.Agent(s.Args(batch_size=64, ofe_batch_size=64), 11, 3, -torch.ones(3), torch.ones(3), 11, "cpu")
-    fast = s.Agent(s.Args(batch_size=64, ofe_batch_size=64, compile=True), 11, 3, -torch.ones(3), torch.ones(3),
-                   11, "cpu")
-    for k, m in eager.modules().items():
-        fast.modules()[k].load_state_dict(copy.deepcopy(m.state_dict()))
+    eager, fast = make(False), make(True)
+    for k, module in eager.modules().items():
+        fast.modules()[k].load_state_dict(copy.deepcopy(module.state_dict()))
+    return eager, fast
+
+
+def batches(n=3):
     g = torch.Generator().manual_seed(1)
-    for step in range(3):  # losses after the first step also compare the weights the updates left
-        batch = (torch.randn(64, 11, generator=g), torch.rand(64, 3, generator=g) * 2 - 1,
-                 torch.randn(64, generator=g), torch.randn(64, 11, generator=g), torch.zeros(64))
+    return [(torch.randn(64, 11, generator=g), torch.rand(64, 3, generator=g) * 2 - 1, torch.randn(64, generator=g),
+             torch.randn(64, 11, generator=g), torch.zeros(64)) for _ in range(n)]
+
+
+@pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py"])
+def test_compiled_and_eager_updates_agree(script):
+    eager, fast = agents(script, batch_size=64, ofe_batch_size=64)
+    for step, batch in enumerate(batches()):  # losses after the first step also compare the weights left behind
         results = []
         for agent in (eager, fast):
             torch.manual_seed(100 + step)  # the same policy noise for both
             results.append((agent.aux_update(batch), agent.update(batch)))
         (aux_e, losses_e), (aux_c, losses_c) = results
         torch.testing.assert_close(aux_c, aux_e, rtol=1e-4, atol=1e-5)
+        assert set(losses_c) == set(losses_e)
         for k in losses_e:
             torch.testing.assert_close(losses_c[k], losses_e[k], rtol=1e-4, atol=1e-4)
+
+
+def test_ppo_compiled_and_eager_auxiliary_updates_agree():
+    eager, fast = agents("ppo_ofe.py")
+    for batch in batches():
+        torch.testing.assert_close(fast.aux_update(batch), eager.aux_update(batch), rtol=1e-4, atol=1e-5)
