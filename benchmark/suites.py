@@ -86,9 +86,9 @@ SUITES = {
 }
 
 # Env steps per second of one run with one torch thread, two runs side by side on this project's 2-core Xeon
-# (benchmark/throughput.py measures them; these are rounded), for --dry-run's estimate of CPU-hours.
-EST_SPS = {"sac_ofe.py": 30, "td3_ofe.py": 35, "ppo_ofe.py": 170, "ml_sac.py": 70}
-EST_SPS_RAW = {"sac_ofe.py": 90, "td3_ofe.py": 100, "ppo_ofe.py": 1500}
+# (measured in docs/learning-checks.md; rounded), for --dry-run's estimate of CPU-hours.
+EST_SPS = {"sac_ofe.py": 30, "td3_ofe.py": 27, "ppo_ofe.py": 200, "ml_sac.py": 60}
+EST_SPS_RAW = {"sac_ofe.py": 95, "td3_ofe.py": 70, "ppo_ofe.py": 1500}
 
 
 def estimated_sps(method: Method) -> float:

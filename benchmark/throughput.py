@@ -7,7 +7,8 @@
 
 Each config runs as a subprocess of the script itself, as a person would run it, with evaluation out
 of the timed interval: the script's evaluations.csv gives the SPS of an interval that holds learning
-steps only (for PPO, whole rollouts with their updates and auxiliary updates). Configs are run
+steps only (for PPO, whole rollouts with their updates and auxiliary updates), after a warm-up
+interval of the same length in which torch.compile does its compiling. Configs are run
 interleaved, --repeats times, and the median is reported; ratios compare medians of one invocation.
 Absolute figures belong to the machine that printed them.
 """
@@ -75,15 +76,17 @@ def measure_script(cfg: dict, args: Args) -> tuple:
                   "--eval-episodes", "1", "--output-dir", os.path.join(tmp, "run"), *cfg["flags"]]
         if args.cuda:
             common.append("--cuda")
-        if script == "ppo_ofe.py":  # evaluations at k and 2k rollouts past the random phase: k whole rollouts between
+        # Three evaluations: the first closes the random phase, the second a warm-up interval as long as the timed one
+        # (torch.compile compiles there), the third the timed interval.
+        if script == "ppo_ofe.py":  # evaluations at k, 2k and 3k rollouts: each interval holds k whole rollouts
             h = min(args.horizon, steps)
             k = max(1, steps // h)
             random_steps = (k - 1) * h
             common += ["--horizon", str(h), "--learning-starts", str(random_steps), "--ofe-pretrain-steps", "100",
-                       "--total-timesteps", str(random_steps + (k + 1) * h), "--eval-frequency", str(k * h)]
-        else:  # the random phase, then `steps` learning steps between the first and the second evaluation
+                       "--total-timesteps", str(3 * k * h), "--eval-frequency", str(k * h)]
+        else:
             pretrain = "--ml-pretrain-steps" if script == "ml_sac.py" else "--ofe-pretrain-steps"
-            common += ["--learning-starts", str(steps), pretrain, "100", "--total-timesteps", str(2 * steps),
+            common += ["--learning-starts", str(steps), pretrain, "100", "--total-timesteps", str(3 * steps),
                        "--eval-frequency", str(steps)]
         env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), PYTHONWARNINGS="ignore")
         code, peak, output = run_child([sys.executable, os.path.join(ROOT, script), *common], env, ROOT)
@@ -91,7 +94,7 @@ def measure_script(cfg: dict, args: Args) -> tuple:
             raise RuntimeError(f"{script} {' '.join(common)} exited {code}:\n{output[-1500:]}")
         with open(os.path.join(tmp, "run", "evaluations.csv")) as f:
             rows = list(csv.DictReader(f))
-        return float(rows[1]["sps"]), peak
+        return float(rows[2]["sps"]), peak
 
 
 def measure_cleanrl(cfg: dict, args: Args) -> tuple:
