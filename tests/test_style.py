@@ -2,6 +2,7 @@
 
 import ast
 import os
+import re
 
 import pytest
 from conftest import ROOT
@@ -28,3 +29,22 @@ def test_scripts_import_no_other_script(path):
     imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
     local = {p[:-3] for p in os.listdir(ROOT) if p.endswith(".py")} | {"benchmark", "tests"}
     assert not imported & local, f"{path} imports {imported & local}"
+
+
+def test_readme_commands_are_the_ones_ci_runs():
+    """The README's first lines give two set-up commands; CI must run exactly the second (the tests)."""
+    lines = open(os.path.join(ROOT, "README.md")).read().splitlines()
+    commands = [line.strip() for line in lines[:6] if line.startswith("    ")]
+    assert len(commands) == 2, f"README's first lines should hold two indented commands, found {commands}"
+    install, test = commands
+    ci = [line.strip() for line in open(os.path.join(ROOT, ".ci", "run")).read().splitlines()]
+    assert test in ci, f".ci/run does not run the README's test command {test!r}"
+    assert "pip install torch==2.13.0" in install and 'pip install -e ".[dev]"' in install
+    assert any("pip install --quiet torch==2.13.0" in line for line in ci)
+
+
+def test_readme_links_resolve():
+    text = open(os.path.join(ROOT, "README.md")).read()
+    targets = re.findall(r"\]\(([^)#:]+)\)", text)  # relative links and images, not URLs
+    missing = [t for t in targets if not os.path.exists(os.path.join(ROOT, t))]
+    assert targets and not missing, f"README links to missing files: {missing}"
