@@ -24,14 +24,15 @@ def harness(*args, check=True, timeout=900):
     return proc
 
 
-def check_smoke_results(results):
-    plan = [(m, s) for m in suites.SUITES["smoke"].methods for s in (1, 2)]
+def check_smoke_results(results, methods=suites.SUITES["smoke"].methods):
+    plan = [(m, s) for m in methods for s in (1, 2)]
     for method, seed in plan:
         rows = read_csv(results / "Hopper-v4" / method / f"seed{seed}" / "evaluations.csv")
         assert [int(r["global_step"]) for r in rows] == [200, 400, 600], (method, seed)
     summary = pd.read_csv(results / "report.csv")
-    assert len(summary) == len(suites.SUITES["smoke"].methods) and set(summary["seeds"]) == {2}
-    assert "| Hopper-v4 | SAC (OFE) | 2 | 600 |" in (results / "report.md").read_text()
+    assert len(summary) == len(methods) and set(summary["seeds"]) == {2}
+    label = suites.METHODS[methods[0]].label
+    assert f"| Hopper-v4 | {label} | 2 | 600 |" in (results / "report.md").read_text()
     assert (results / "curves.png").stat().st_size > 10_000
 
 
@@ -46,10 +47,11 @@ def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
 
 
 def test_smoke_suite_through_a_local_ray_instance(tmp_path):
-    results = tmp_path / "smoke"
-    proc = harness("--suite", "smoke", "--results-dir", results, "--launcher", "ray")
-    assert "submitted" in proc.stdout
-    check_smoke_results(results)
+    # Two of the smoke suite's methods (an off-policy and the on-policy script): the local test above runs them all.
+    results, methods = tmp_path / "smoke", ("sac-ofe", "ppo-ofe")
+    proc = harness("--suite", "smoke", "--methods", *methods, "--results-dir", results, "--launcher", "ray")
+    assert "4 to run" in proc.stdout and "submitted" in proc.stdout
+    check_smoke_results(results, methods)
 
 
 def test_a_killed_harness_resumes_the_suite(tmp_path):
