@@ -69,20 +69,19 @@ def run_ray(runs: list, address: str | None, progress) -> dict:
         import ray
     except ImportError:
         raise SystemExit("run.py: error: --launcher ray needs Ray: pip install -e '.[ray]'") from None
-    ray.init(address=address, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {k: v for k, v in child_env().items() if k.endswith("_THREADS")}})
+    ray.init(address=address, include_dashboard=False, log_to_driver=False)
 
     @ray.remote(num_cpus=1)
     def execute(command, run_dir):
         t0 = time.time()
+        command = [sys.executable, *command[1:]]  # the worker's own Python: a node's may live elsewhere
         with open(os.path.join(run_dir, "log.txt"), "a") as log:
             code = subprocess.run(command, cwd=ROOT, env=child_env(), stdout=log, stderr=subprocess.STDOUT).returncode
         return code, time.time() - t0, log_tail(os.path.join(run_dir, "log.txt"))
 
-    command = lambda run: [sys.executable if c == run["command"][0] else c for c in run["command"]]
     futures = {}
     for run in runs:
-        futures[execute.remote(command(run), run["run_dir"])] = run
+        futures[execute.remote(run["command"], run["run_dir"])] = run
         progress("start", run)
     results = {}
     try:

@@ -169,13 +169,19 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, window: int, problems: 
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(path: str, curves: pd.DataFrame):
-    """Step-score curves per task, mean over seeds with the std shaded (the paper's Figure 2)."""
+def pyplot():
+    """matplotlib's pyplot on a backend that needs no display (imported only when a plot is drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_curves(path: str, curves: pd.DataFrame):
+    """Step-score curves per task, mean over seeds with the std shaded (the paper's Figure 2)."""
+    plt = pyplot()
     envs = list(dict.fromkeys(curves["env_id"]))
     cols = min(3, len(envs))
     rows = -(-len(envs) // cols)
@@ -196,11 +202,7 @@ def plot_curves(path: str, curves: pd.DataFrame):
 
 def plot_bars(path: str, summary: pd.DataFrame, title: str):
     """Actual score per method with its std (the paper's Figures 4 and 5)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(5, 1.1 * len(summary)), 3.8))
     ax.bar(range(len(summary)), summary["actual_mean"], yerr=summary["actual_std"], capsize=3)
     ax.set_xticks(range(len(summary)), [f"{m}\n{e}" for m, e in zip(summary["method"], summary["env_id"])], fontsize=8)
@@ -211,11 +213,9 @@ def plot_bars(path: str, summary: pd.DataFrame, title: str):
 
 
 def save(fig, path: str):
-    import matplotlib.pyplot as plt
-
     fig.savefig(path + ".tmp.png", dpi=110)
     os.replace(path + ".tmp.png", path)
-    plt.close(fig)
+    pyplot().close(fig)
 
 
 def atomic_text(path: str, text: str):

@@ -107,31 +107,11 @@ def status(run: dict) -> str:
 
 
 def atomic_json(path: str, obj):
-    with open(path + ".tmp", "w") as f:
-        json.dump(obj, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(path + ".tmp", path)
+    report.atomic_text(path, json.dumps(obj, indent=2))
 
 
-def main(args: Args) -> int:
-    runs = plan(args)
-    results_dir = results_folder(args)
-    states = {run["key"]: status(run) for run in runs}
-    todo = [run for run in runs if states[run["key"]] != "finished"]
-    hours = sum(run["cost_s"] for run in todo) / 3600
-    workers = args.workers or os.cpu_count() or 1
-    print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo)} finished already, {len(todo)} to run "
-          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers)", flush=True)
-    if args.dry_run:
-        for run in runs:
-            print(f"[{states[run['key']]}] {' '.join(run['command'][1:])}")
-        return 0
-    if not todo:
-        report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),
-                      title=f"Suite {args.suite}")
-        return 0
-
+def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, workers: int) -> dict:
+    """Run what is left to run, write summary.json; returns the failures by run key."""
     for run in todo:  # resume from a checkpoint, else start again from nothing
         os.makedirs(run["run_dir"], exist_ok=True)
         run["command"] = run["command"] + (["--resume"] if states[run["key"]] == "resumable" else ["--overwrite"])
@@ -163,10 +143,27 @@ def main(args: Args) -> int:
         results = launch.run_local(todo, workers, progress)
 
     failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail) in results.items() if code != 0}
-    atomic_json(os.path.join(results_dir, "summary.json"), {
+    atomic_json(os.path.join(results_folder(args), "summary.json"), {
         "suite": args.suite, "args": asdict(args), "runs": len(runs), "ran": len(todo), "failed": len(failures),
         "seconds": round(time.time() - t0, 1), "failures": failures,
         "durations_s": {key: round(seconds, 1) for key, (_, seconds, _) in results.items()}})
+    return failures
+
+
+def main(args: Args) -> int:
+    runs = plan(args)
+    results_dir = results_folder(args)
+    states = {run["key"]: status(run) for run in runs}
+    todo = [run for run in runs if states[run["key"]] != "finished"]
+    hours = sum(run["cost_s"] for run in todo) / 3600
+    workers = args.workers or os.cpu_count() or 1
+    print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo)} finished already, {len(todo)} to run "
+          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers)", flush=True)
+    if args.dry_run:
+        for run in runs:
+            print(f"[{states[run['key']]}] {' '.join(run['command'][1:])}")
+        return 0
+    failures = launch_and_summarize(args, runs, todo, states, workers) if todo else {}
     report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),
                   title=f"Suite {args.suite}")
     if failures:

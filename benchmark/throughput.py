@@ -14,6 +14,7 @@ Absolute figures belong to the machine that printed them.
 """
 
 import csv
+import io
 import json
 import os
 import platform
@@ -26,6 +27,9 @@ import time
 from dataclasses import dataclass
 
 import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import report  # noqa: E402  (its atomic writes)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -119,9 +123,8 @@ def measure_cleanrl(cfg: dict, args: Args) -> tuple:
 def main_configs(args: Args) -> list:
     configs = []
     for script in args.scripts:
-        modes = [("OFE", [])] if script == "ml_sac.py" else [("OFE", []), ("raw", ["--no-ofe"])]
-        if script == "ml_sac.py":
-            modes = [("model net 1/3", ["--ml-size", "third"])]
+        modes = [("model net 1/3", ["--ml-size", "third"])] if script == "ml_sac.py" else \
+            [("OFE", []), ("raw", ["--no-ofe"])]
         for mode, flags in modes:
             for compiled in ([False, True] if args.compile else [False]):
                 name = f"{script} {mode}{' compiled' if compiled else ''}"
@@ -182,13 +185,13 @@ def main(args: Args) -> int:
                   f"peak {peak:.0f} MiB", flush=True)
     reference = "CleanRL sac_continuous_action.py" if args.cleanrl_dir and not args.scaling else \
         ("obs Hopper 11-d raw" if args.scaling else None)
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {args.threads} torch threads"
+    cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
-            machine = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name")) + \
-                f", {os.cpu_count()} cores, {args.threads} torch threads per run"
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
+    machine = f"{cpu}, {os.cpu_count()} cores, {args.threads} torch threads per run"
     text = table(results, reference)
     print(f"\n{machine}; {args.steps} learning steps per timing, median of {args.repeats}\n\n{text}")
     os.makedirs(args.output, exist_ok=True)
@@ -197,15 +200,14 @@ def main(args: Args) -> int:
            "results": {k: {"sps": v["sps"], "sps_median": statistics.median(v["sps"]), "peak_mib": v["peak_mib"],
                            "command_flags": v["config"]["flags"], "script": v["config"]["script"],
                            "env_id": v["config"]["env_id"]} for k, v in results.items()}}
-    for path, content in ((f"{name}.json", json.dumps(out, indent=2)), (f"{name}.md", f"{machine}\n\n{text}\n")):
-        with open(os.path.join(args.output, path + ".tmp"), "w") as f:
-            f.write(content)
-        os.replace(os.path.join(args.output, path + ".tmp"), os.path.join(args.output, path))
-    with open(os.path.join(args.output, f"{name}.csv"), "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["config", "sps_median", "sps_min", "sps_max", "peak_mib"])
-        for k, v in results.items():
-            w.writerow([k, statistics.median(v["sps"]), min(v["sps"]), max(v["sps"]), max(v["peak_mib"])])
+    rows = io.StringIO()
+    w = csv.writer(rows)
+    w.writerow(["config", "sps_median", "sps_min", "sps_max", "peak_mib"])
+    for k, v in results.items():
+        w.writerow([k, statistics.median(v["sps"]), min(v["sps"]), max(v["sps"]), max(v["peak_mib"])])
+    for path, content in ((f"{name}.json", json.dumps(out, indent=2)), (f"{name}.md", f"{machine}\n\n{text}\n"),
+                          (f"{name}.csv", rows.getvalue())):
+        report.atomic_text(os.path.join(args.output, path), content)
     return 0
 
 

@@ -1,6 +1,7 @@
 """Bad input: one clear line, a non-zero exit, no traceback, and nothing built or lost before it."""
 
 import pytest
+import tyro
 from conftest import TINY_ARGS, load_script, run_script
 
 BAD = {
@@ -23,8 +24,6 @@ SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py"]
 
 
 def parse(script, flags, tmp_path):
-    import tyro
-
     m = load_script(script)
     return m, tyro.cli(m.Args, args=[*TINY_ARGS[script], "--output-dir", str(tmp_path / "run"), *flags],
                        config=(tyro.conf.FlagCreatePairsOff,))
