@@ -2,8 +2,9 @@
 
 With PPO the OFENet has no action branch: z_o = phi_o(o) is 240 units wider than the (running-
 normalised) observation, and f_pred predicts the next normalised observation from z_o alone.
-The actor and the critic read z_o. The OFENet keeps its own replay of past transitions and, after
-each rollout, makes `horizon` auxiliary updates on it.
+The actor and the critic read z_o. The OFENet keeps its own replay of past on-policy transitions and,
+after each rollout and before PPO's epochs on it, makes `horizon` auxiliary updates on it; it is
+pre-trained on the random phase's transitions, kept apart. This is the order of the authors' release.
 
     python ppo_ofe.py --env-id Walker2d-v4 --ofe-layers 6
     python ppo_ofe.py --env-id Hopper-v4 --no-ofe          # PPO on raw observations
@@ -387,8 +388,8 @@ class ReplayBuffer:
 class ObsNormalizer(nn.Module):
     """Running mean and variance of observations (Chan et al.'s parallel update), clipped normalisation.
 
-    Updated between rollouts only, so a rollout and the PPO update on it see the same normalisation.
-    eps = 1e-2, as in the authors' release.
+    Updated after each rollout, before PPO's epochs on it, from on-policy observations only; eps = 1e-2. Both as in
+    the authors' release.
     """
 
     def __init__(self, obs_dim: int, clip: float, eps: float = 1e-2):
@@ -432,8 +433,9 @@ class Actor(nn.Module):
         super().__init__()
         self.mean = mlp(in_dim, hidden, act_dim, out_std=0.01)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
-        self.register_buffer("action_low", torch.as_tensor(action_low, dtype=torch.float32))
-        self.register_buffer("action_high", torch.as_tensor(action_high, dtype=torch.float32))
+        low, high = (torch.as_tensor(x, dtype=torch.float32) for x in (action_low, action_high))
+        self.register_buffer("action_scale", (high - low) / 2)
+        self.register_buffer("action_bias", (high + low) / 2)
 
     def log_prob(self, z_o, action):
         """log pi(action | z_o), and the policy's entropy."""
@@ -449,9 +451,11 @@ class Actor(nn.Module):
     def deterministic(self, z_o):
         return self.mean(z_o)
 
-    def clip(self, action):
-        """The action the environment receives; the unclipped one is what PPO's ratios use."""
-        return torch.max(torch.min(action, self.action_high), self.action_low)
+    def to_env(self, action):
+        """The action the environment receives. The policy lives in unit space, as in the authors' release: its
+        sample is clipped to [-1, 1] and then scaled to the task's range (Humanoid's is +-0.4); the unclipped unit
+        sample is what PPO's ratios use."""
+        return self.action_bias + self.action_scale * action.clamp(-1.0, 1.0)
 
 
 class Agent:
@@ -495,13 +499,15 @@ class Agent:
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         z_o = self.features(obs)
-        return self.actor.clip(self.actor.deterministic(z_o)).cpu().numpy() if deterministic else \
-            self.actor.clip(self.actor.sample(z_o)[0]).cpu().numpy()
+        action = self.actor.deterministic(z_o) if deterministic else self.actor.sample(z_o)[0]
+        return self.actor.to_env(action).cpu().numpy()
 
-    def aux_update(self, batch):
-        """One step on the auxiliary loss: predict the next normalised observation from z_o."""
+    def aux_update(self, batch, normalize: bool = True):
+        """One step on the auxiliary loss: predict the next normalised observation from z_o. Pre-training, as in
+        the authors' release, reads the random phase's observations unnormalised (normalize=False)."""
         obs, act, _, next_obs, _ = batch
-        obs, next_obs = self.normalizer(obs), self.normalizer(next_obs)
+        if normalize:
+            obs, next_obs = self.normalizer(obs), self.normalizer(next_obs)
         self.feats.train()  # batch statistics here, and only here
         aux_loss = self.ofe_loss(obs, act, next_obs)
         self.feats.eval()
@@ -515,11 +521,11 @@ class Agent:
         args, n = self.args, len(rollout["obs"])
         adv = (rollout["adv"] - rollout["adv"].mean()) / (rollout["adv"].std() + 1e-8)  # per rollout
         losses = RunningMeans()
+        with torch.no_grad():  # the features do not change during the epochs: one pass for the whole rollout
+            z_o_all = self.feats.encode_obs(rollout["obs"])
         for _ in range(args.update_epochs):
             for idx in torch.randperm(n, device=self.device).split(args.minibatch_size):
-                obs, act = rollout["obs"][idx], rollout["act"][idx]
-                with torch.no_grad():
-                    z_o = self.feats.encode_obs(obs)
+                obs, act, z_o = rollout["obs"][idx], rollout["act"][idx], z_o_all[idx]
                 if args.no_aux:  # the critic's loss trains the OFENet: its one pass in train() mode
                     self.feats.train()
                     z_critic = self.feats.encode_obs(obs)
@@ -832,14 +838,19 @@ def main(args: Args) -> str:
 
     agent = Agent(args, obs_dim, act_dim, envs[0].action_space.low, envs[0].action_space.high, target_dim, device)
     random_steps = args.learning_starts if agent.learn_aux else 0  # the random phase feeds pre-training only
-    rb = None
-    if agent.learn_aux:  # the OFENet's own replay of raw transitions, normalised when sampled
-        rows = min(random_steps if args.freeze_ofe else args.ofe_buffer_size, args.total_timesteps) + args.num_envs
-        try:
+    # As in the authors' release, pre-training draws from a buffer of its own (the random phase's transitions);
+    # the OFENet's replay and the normaliser only ever see on-policy data.
+    pretrain_rb, rb = None, None
+    try:
+        if random_steps:
+            rows = min(random_steps, args.total_timesteps) + args.num_envs
+            pretrain_rb = ReplayBuffer(rows, obs_dim, act_dim, device)
+        if agent.learn_aux and not args.freeze_ofe:  # raw transitions, normalised when sampled
+            rows = max(min(args.ofe_buffer_size, args.total_timesteps - random_steps), 0) + args.num_envs
             rb = ReplayBuffer(rows, obs_dim, act_dim, device)
-        except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
-            size = checkpoint_bytes(args, obs_dim, act_dim) / 2**30
-            fail(f"no memory for a replay of {rows} transitions ({size:.0f} GiB on {device}); lower --ofe-buffer-size")
+    except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
+        size = checkpoint_bytes(args, obs_dim, act_dim) / 2**30
+        fail(f"no memory for the OFENet's replay ({size:.0f} GiB on {device}); lower --ofe-buffer-size")
     run_dir = prepare_run_dir(args, checkpoint_bytes(args, obs_dim, act_dim) if args.checkpoint_frequency else 0)
     ckpt_path = os.path.join(run_dir, "checkpoint.pt")
 
@@ -885,8 +896,9 @@ def main(args: Args) -> str:
           f"z_o {agent.feats.dim_z_o}-d, {args.num_envs} env(s), {device}", flush=True)
     t_start, t_interval, step_interval = time.time() - progress["wall_time"], time.time(), progress["step"]
 
-    def env_step(actions):
-        """Step every env; an ended episode is reset at once and its final observation returned apart."""
+    def env_step(actions, buffer):
+        """Step every env and store the transitions in `buffer`; an ended episode is reset at once and its final
+        observation returned apart."""
         next_obs, final_obs = np.empty_like(obs), np.empty_like(obs)
         rew, term, trunc = np.zeros(args.num_envs), np.zeros(args.num_envs, bool), np.zeros(args.num_envs, bool)
         for i, env in enumerate(envs):
@@ -899,17 +911,21 @@ def main(args: Args) -> str:
                 writer.add_scalar("charts/episodic_length", ep_length[i], progress["step"] + i + 1)
                 ep_return[i], ep_length[i] = 0, 0
                 next_obs[i] = env.reset()[0]  # unseeded: the env's generator continues, and checkpoints save it
-        if rb is not None:
+        if buffer is not None:
             for i in range(args.num_envs):
-                rb.add(obs[i], actions[i], rew[i], final_obs[i], term[i])
+                buffer.add(obs[i], actions[i], rew[i], final_obs[i], term[i])
         return next_obs, final_obs, rew, term, trunc
 
     def after_steps(step_before):
-        """Evaluate when the step count crosses a multiple of --eval-frequency, and at the end."""
+        """Evaluate when the step count crosses a multiple of --eval-frequency; the last evaluation waits for the
+        last update, so that it scores the policy model.pt holds."""
+        if progress["step"] // args.eval_frequency != step_before // args.eval_frequency \
+                and progress["step"] < args.total_timesteps:
+            evaluate_now()
+
+    def evaluate_now():
         nonlocal t_interval, step_interval
         step = progress["step"]
-        if step // args.eval_frequency == step_before // args.eval_frequency and step < args.total_timesteps:
-            return
         now = time.time()  # SPS of the training alone: the evaluation comes after
         sps = (step - step_interval) / (now - t_interval)
         returns, lengths = evaluate(agent, eval_envs, [seed_for(args.seed, 1, step, i) for i in range(len(eval_envs))])
@@ -932,13 +948,13 @@ def main(args: Args) -> str:
 
     # random phase: uniformly random actions, the OFENet's pre-training data (paper sec. 5.2)
     while progress["step"] < min(random_steps, args.total_timesteps):
-        obs = env_step(np.stack([env.action_space.sample() for env in envs]))[0]
+        obs = env_step(np.stack([env.action_space.sample() for env in envs]), pretrain_rb)[0]
         progress["step"] += args.num_envs
         after_steps(progress["step"] - args.num_envs)
-    if random_steps and not args.resume:
-        agent.normalizer.update(rb.data[: rb.size, : obs_dim])
+    if random_steps and not args.resume:  # on unnormalised observations, as in the release
         t0 = time.time()
-        losses = [agent.aux_update(rb.sample(args.ofe_pretrain_batch_size)) for _ in range(args.ofe_pretrain_steps)]
+        losses = [agent.aux_update(pretrain_rb.sample(args.ofe_pretrain_batch_size), normalize=False)
+                  for _ in range(args.ofe_pretrain_steps)]
         if losses:
             writer.add_scalar("losses/aux_loss", losses[-1].item(), progress["step"])
             print(f"pre-trained the OFENet: {len(losses)} updates, aux loss {losses[0].item():.4g} -> "
@@ -950,21 +966,19 @@ def main(args: Args) -> str:
         # one rollout of the current policy, OFENet and normaliser: none of them changes until it is used
         steps = min(args.horizon, math.ceil((args.total_timesteps - progress["step"]) / args.num_envs))
         roll = {k: [] for k in ("obs", "act", "logp", "rew", "val", "ended", "bootstrap")}
-        raw_obs = []
         for _ in range(steps):
             with torch.no_grad():
-                obs_n = agent.normalizer(torch.as_tensor(obs, dtype=torch.float32, device=device))
-                z_o = agent.feats.encode_obs(obs_n)
+                raw_obs = torch.as_tensor(obs, dtype=torch.float32, device=device)
+                z_o = agent.feats.encode_obs(agent.normalizer(raw_obs))
                 action, logp = agent.actor.sample(z_o)
                 value = agent.critic(z_o).squeeze(-1)
-            raw_obs.append(obs)
-            obs, final_obs, rew, term, trunc = env_step(agent.actor.clip(action).cpu().numpy())
+            obs, final_obs, rew, term, trunc = env_step(agent.actor.to_env(action).cpu().numpy(), rb)
             bootstrap = torch.zeros(args.num_envs, device=device)
             if trunc.any():  # a time-out is no termination: its value bootstraps from the final observation
                 with torch.no_grad():
                     v_final = agent.critic(agent.features(final_obs[trunc])).squeeze(-1)
                 bootstrap[torch.as_tensor(trunc, device=device)] = v_final
-            for k, v in (("obs", obs_n), ("act", action), ("logp", logp), ("val", value), ("bootstrap", bootstrap),
+            for k, v in (("obs", raw_obs), ("act", action), ("logp", logp), ("val", value), ("bootstrap", bootstrap),
                          ("rew", torch.as_tensor(rew, dtype=torch.float32, device=device)),
                          ("ended", torch.as_tensor(term | trunc, device=device))):
                 roll[k].append(v)
@@ -977,16 +991,17 @@ def main(args: Args) -> str:
         adv, ret = advantages_and_returns(roll["rew"], roll["val"], roll["ended"], roll["bootstrap"],
                                           args.gamma, args.gae_lambda)
         flat = lambda x: x.reshape(-1, *x.shape[2:])
-        log_means.add(agent.update({"obs": flat(roll["obs"]), "act": flat(roll["act"]), "logp": flat(roll["logp"]),
-                                    "adv": flat(adv), "ret": flat(ret)}))
 
-        # then the normaliser and the OFENet learn from what was collected, for the next rollout
-        agent.normalizer.update(torch.as_tensor(np.concatenate(raw_obs), dtype=torch.float32, device=device))
-        if agent.learn_aux and not args.freeze_ofe:
+        # The authors' order (paper sec. 5.2's Algorithm 1 for PPO): the normaliser and the OFENet learn from the
+        # rollout first, then PPO's epochs run on the new features, its ratios against the collecting policy.
+        agent.normalizer.update(flat(roll["obs"]))
+        if rb is not None:
             for _ in range(args.horizon):
                 aux = {"aux_loss": agent.aux_update(rb.sample(args.ofe_batch_size))}
                 log_means.add(aux)
                 eval_means.add(aux)
+        log_means.add(agent.update({"obs": agent.normalizer(flat(roll["obs"])), "act": flat(roll["act"]),
+                                    "logp": flat(roll["logp"]), "adv": flat(adv), "ret": flat(ret)}))
 
         means = log_means.pop()  # the one host sync of the rollout
         bad = [k for k, v in means.items() if not math.isfinite(v)]
@@ -1006,6 +1021,7 @@ def main(args: Args) -> str:
                 "ep_length": ep_length}, args)
             next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency
 
+    evaluate_now()  # the final evaluation, of the policy that model.pt holds
     model = {"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "target_dim": target_dim,
              "hidden_dims": agent.hidden_dims, **{k: m.state_dict() for k, m in agent.modules().items()}}
     atomic_write(os.path.join(run_dir, "model.pt"), lambda f: torch.save(model, f))

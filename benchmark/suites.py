@@ -73,6 +73,8 @@ SUITES = {
                    ("HalfCheetah-v4", "Hopper-v4"), ("sac-ofe", "sac"), 3, 30_000, window=10_000,
                    flags=("--learning-starts", "5000", "--ofe-pretrain-steps", "5000", "--eval-frequency", "2500"),
                    checkpoint_frequency=10_000),
+    "ppo": Suite("PPO (OFE) against PPO on Hopper-v4 and Walker2d-v4, 300k steps: about 4 CPU-hours",
+                 ("Hopper-v4", "Walker2d-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,

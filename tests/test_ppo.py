@@ -48,7 +48,8 @@ def test_normalizer_round_trips_through_model_pt(tmp_path):
     out = tmp_path / "run"
     run_script("ppo_ofe.py", "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS["ppo_ofe.py"])
     model = torch.load(out / "model.pt", weights_only=True)
-    assert model["normalizer"]["count"] == 300  # the random phase and two rollouts of 100
+    # two rollouts of 100: as in the authors' release, the random phase's observations are not counted
+    assert model["normalizer"]["count"] == 200
     args = ppo.Args(**model["args"])
     env = ppo.make_env("Hopper-v4", {})
     agent = ppo.Agent(args, 11, 3, env.action_space.low, env.action_space.high, 11, "cpu")
