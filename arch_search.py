@@ -21,12 +21,13 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import tyro
+
+import run_utils as ru
 
 PAPER_LAYERS = {"mlp": (1, 2, 3, 4), "resnet": (2, 4, 6, 8), "densenet": (2, 4, 6, 8)}
 ACTIVATION_NAMES = ("relu", "tanh", "leaky_relu", "swish", "selu")
@@ -79,36 +80,6 @@ class Args:
     """where scores.csv, ranking.csv, ranking.md, best.json and scores.png go"""
     overwrite: bool = False
     """discard the scores of an earlier search with other settings in --output-dir"""
-
-
-def fail(message: str):
-    """Bad input or an unrecoverable fault: one line on stderr, exit status 1."""
-    raise SystemExit(f"{os.path.basename(__file__)}: error: {message}")
-
-
-def make_env(env_id: str, env_kwargs: dict) -> gym.Env:
-    try:
-        env = gym.make(env_id, **env_kwargs)
-    except gym.error.Error as e:
-        fail(f"cannot make {env_id!r}: {e}")
-    except (TypeError, ValueError) as e:
-        fail(f"bad --env-kwargs for {env_id}: {e}")
-    if not isinstance(env.action_space, gym.spaces.Box):
-        fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
-    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
-        fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
-    return gym.wrappers.RecordEpisodeStatistics(env)
-
-
-def default_target_dim(env: gym.Env) -> int:
-    """The observation less its trailing external contact forces, which the reference does not predict."""
-    obs_dim, unwrapped = env.observation_space.shape[0], env.unwrapped
-    contact = getattr(unwrapped, "observation_structure", {}).get("cfrc_ext", 0)  # v5 tasks describe their layout
-    if env.spec.name == "Ant" and env.spec.version == 4 and getattr(unwrapped, "_use_contact_forces", False):
-        contact = 84
-    if env.spec.name == "Humanoid" and env.spec.version == 4:
-        contact = 84
-    return obs_dim - contact
 
 
 # ======== OFENet: shared by every script, kept identical by tests/test_ofenet_copies.py ========
@@ -240,33 +211,18 @@ class OFENet(nn.Module):
 # ======== end of the shared OFENet block ========
 
 
-def count_params(module: nn.Module) -> int:
-    """Parameters plus BatchNorm's running statistics, as the paper's appendix counts them."""
-    buffers = sum(b.numel() for name, b in module.named_buffers() if name.endswith(("running_mean", "running_var")))
-    return sum(p.numel() for p in module.parameters()) + buffers
-
-
-def atomic_write(path: str, write):
-    """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 # ---------------- data: random-action transitions, collected once per task ----------------
 def cache_path(args: Args, env_kwargs: dict) -> str:
-    key = [args.env_id, env_kwargs, args.train_transitions, args.test_transitions, args.seed]
+    key = [args.env_id, env_kwargs, args.train_transitions, args.test_transitions, args.seed, "in collection order"]
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     name = f"{args.env_id}__{args.train_transitions}_{args.test_transitions}__seed{args.seed}__{digest}.npz"
     return os.path.join(args.cache_dir, name)
 
 
 def collect(args: Args, env_kwargs: dict) -> dict:
-    """Uniformly random actions; the transitions are shuffled, then split into the training and test sets."""
-    env = make_env(args.env_id, env_kwargs)
+    """Uniformly random actions, in the order collected: the first train_transitions are the training set (so that
+    the growing replay's "first N" are the first N collected), the rest the test set."""
+    env = ru.make_env(args.env_id, env_kwargs)
     env.action_space.seed(args.seed)
     obs, _ = env.reset(seed=args.seed)
     n = args.train_transitions + args.test_transitions
@@ -277,11 +233,10 @@ def collect(args: Args, env_kwargs: dict) -> dict:
         for k, v in (("obs", obs), ("act", act), ("next_obs", next_obs)):
             rows[k].append(v)
         obs = env.reset()[0] if terminated or truncated else next_obs
-    order = np.random.default_rng(args.seed).permutation(n)
-    data = {k: np.asarray(v, dtype=np.float32)[order] for k, v in rows.items()}
+    data = {k: np.asarray(v, dtype=np.float32) for k, v in rows.items()}
     split = args.train_transitions
     return {**{f"train_{k}": v[:split] for k, v in data.items()}, **{f"test_{k}": v[split:] for k, v in data.items()},
-            "target_dim": np.array(default_target_dim(env))}
+            "target_dim": np.array(ru.default_target_dim(env))}
 
 
 def load_or_collect(args: Args, env_kwargs: dict) -> str:
@@ -297,7 +252,7 @@ def load_or_collect(args: Args, env_kwargs: dict) -> str:
     t0 = time.time()
     data = collect(args, env_kwargs)
     os.makedirs(args.cache_dir, exist_ok=True)
-    atomic_write(path, lambda f: np.savez(f, **data))
+    ru.atomic_write(path, lambda f: np.savez(f, **data))
     print(f"transitions: collected {args.train_transitions} + {args.test_transitions} in {time.time() - t0:.0f} s "
           f"-> {path}", flush=True)
     return path
@@ -341,7 +296,7 @@ def train_one(job: tuple) -> dict:
     net.eval()
     return {"block": block, "layers": layers, "activation": activation, "seed": seed,
             "test_loss": mean_loss(net, "test"), "train_loss": mean_loss(net, "train"),
-            "parameters": count_params(net), "seconds": round(time.time() - t0, 1)}
+            "parameters": ru.count_params(net), "seconds": round(time.time() - t0, 1)}
 
 
 # ---------------- scores, ranking, best, plot ----------------
@@ -404,19 +359,19 @@ def write_reports(out: str, ranking: list, args: Args):
         f.write((",".join(ranking[0]) + "\n").encode())
         for r in ranking:
             f.write((",".join(f"{v:.6g}" if isinstance(v, float) else str(v) for v in r.values()) + "\n").encode())
-    atomic_write(os.path.join(out, "ranking.csv"), write_csv)
+    ru.atomic_write(os.path.join(out, "ranking.csv"), write_csv)
     lines = [f"Auxiliary score (test-set auxiliary loss, mean ± std over seeds) on {args.env_id}: "
              f"{args.train_transitions} train / {args.test_transitions} test transitions, {args.updates} updates.", "",
              "| rank | block | layers | activation | auxiliary score | seeds | parameters |",
              "| ---: | --- | ---: | --- | --- | ---: | ---: |"]
     lines += [f"| {i} | {r['block']} | {r['layers']} | {r['activation']} | {r['score_mean']:.4g} "
               f"± {r['score_std']:.2g} | {r['seeds']} | {r['parameters']} |" for i, r in enumerate(ranking, 1)]
-    atomic_write(os.path.join(out, "ranking.md"), lambda f: f.write(("\n".join(lines) + "\n").encode()))
+    ru.atomic_write(os.path.join(out, "ranking.md"), lambda f: f.write(("\n".join(lines) + "\n").encode()))
     densenets = [r for r in ranking if r["block"] == "densenet"]
     best = {"env_id": args.env_id, **ranking[0], "flags": flags_for(ranking[0], args)}
     if densenets:  # the paper chose among the DenseNets for its RL experiments
         best["best_densenet"] = {**densenets[0], "flags": flags_for(densenets[0], args)}
-    atomic_write(os.path.join(out, "best.json"), lambda f: f.write(json.dumps(best, indent=2).encode()))
+    ru.atomic_write(os.path.join(out, "best.json"), lambda f: f.write(json.dumps(best, indent=2).encode()))
     plot(os.path.join(out, "scores.png"), ranking, args)
 
 
@@ -467,27 +422,28 @@ def grid(args: Args) -> list:
     return jobs
 
 
+@ru.one_line_errors
 def main(args: Args) -> str:
     try:
         env_kwargs = json.loads(args.env_kwargs)
     except json.JSONDecodeError as e:
-        fail(f"--env-kwargs is not valid JSON ({e.msg}): {args.env_kwargs!r}")
+        ru.fail(f"--env-kwargs is not valid JSON ({e.msg}): {args.env_kwargs!r}")
     if not isinstance(env_kwargs, dict):
-        fail(f"--env-kwargs must be a JSON object, not {args.env_kwargs!r}")
+        ru.fail(f"--env-kwargs must be a JSON object, not {args.env_kwargs!r}")
     for name in ("train_transitions", "test_transitions", "updates", "batch_size", "seeds", "workers", "threads",
                  "ofe_units"):
         if getattr(args, name) < 1:
-            fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
-    make_env(args.env_id, env_kwargs).close()  # an unknown task or a discrete one fails here, in one line
+            ru.fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
+    ru.make_env(args.env_id, env_kwargs).close()  # an unknown task or a discrete one fails here, in one line
     jobs = grid(args)
     if not jobs:
-        fail("the grid is empty: check --blocks, --layers and --activations")
+        ru.fail("the grid is empty: check --blocks, --layers and --activations")
 
     out = args.output_dir
     try:
         os.makedirs(out, exist_ok=True)
     except OSError as e:
-        fail(f"cannot create the output directory {out}: {e.strerror}")
+        ru.fail(f"cannot create the output directory {out}: {e.strerror}")
     scores_path, config_path = os.path.join(out, "scores.csv"), os.path.join(out, "search.json")
     settings = {k: getattr(args, k) for k in SETTINGS}
     if os.path.exists(config_path):
@@ -497,13 +453,13 @@ def main(args: Args) -> str:
         except (OSError, json.JSONDecodeError):
             earlier = None
         if earlier != settings and not args.overwrite:
-            fail(f"{out} holds a search with other settings ({config_path}); choose another --output-dir or pass "
+            ru.fail(f"{out} holds a search with other settings ({config_path}); choose another --output-dir or pass "
                  "--overwrite to discard its scores")
         if earlier != settings:
             for name in ("scores.csv", "ranking.csv", "ranking.md", "best.json", "scores.png"):
                 if os.path.exists(os.path.join(out, name)):
                     os.remove(os.path.join(out, name))
-    atomic_write(config_path, lambda f: f.write(json.dumps(settings, indent=2).encode()))
+    ru.atomic_write(config_path, lambda f: f.write(json.dumps(settings, indent=2).encode()))
 
     done = {tuple(r[k] for k in KEY) for r in read_scores(scores_path)}
     todo = [job for job in jobs if job not in done]

@@ -9,25 +9,19 @@ which --freeze-model gives), it feeds z_o to the SAC actor and z_oa to the criti
     python ml_sac.py --env-id Walker2d-v4 --ml-size ofe-like   # ML-SAC (OFE like): obs_dim + 240 entries
 """
 
-import contextlib
 import copy
-import csv
-import json
 import math
 import os
-import random
-import shutil
-import subprocess
-import sys
 import time
 from dataclasses import asdict, dataclass
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import tyro
+
+import run_utils as ru
 
 
 @dataclass
@@ -101,6 +95,8 @@ class Args:
     """steps between evaluations (one more at the end)"""
     eval_episodes: int = 10
     """episodes of the deterministic policy per evaluation"""
+    capture_video: bool = False
+    """film the first episode of every evaluation into videos/step<N>.mp4 in the run directory (the [video] extra)"""
     log_frequency: int = 1_000
     """steps between loss logs (and non-finite checks)"""
     output_dir: str | None = None
@@ -112,30 +108,6 @@ class Args:
     """continue the run in --output-dir from its checkpoint"""
     overwrite: bool = False
     """replace the results of an earlier run in --output-dir"""
-
-
-def fail(message: str):
-    """Bad input or an unrecoverable fault: one line on stderr, exit status 1."""
-    raise SystemExit(f"{os.path.basename(__file__)}: error: {message}")
-
-
-def make_env(env_id: str, env_kwargs: dict) -> gym.Env:
-    try:
-        env = gym.make(env_id, **env_kwargs)
-    except gym.error.Error as e:
-        fail(f"cannot make {env_id!r}: {e}")
-    except (TypeError, ValueError) as e:
-        fail(f"bad --env-kwargs for {env_id}: {e}")
-    if not isinstance(env.action_space, gym.spaces.Box):
-        fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
-    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
-        fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
-    return gym.wrappers.RecordEpisodeStatistics(env)
-
-
-def seed_for(*keys: int) -> int:
-    """A seed derived from the run seed and a position (episode, evaluation): resumes need no env state."""
-    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
 
 
 def ml_linear(in_dim: int, out_dim: int) -> nn.Linear:
@@ -179,11 +151,7 @@ def model_size(spec: str, obs_dim: int) -> int:
         return obs_dim + 240
     if spec.isdigit() and int(spec) > 0:
         return int(spec)
-    fail(f"--ml-size must be third, ofe-like or a positive integer, not {spec!r}")
-
-
-def count_params(module: nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
+    ru.fail(f"--ml-size must be third, ofe-like or a positive integer, not {spec!r}")
 
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -210,9 +178,11 @@ class Actor(nn.Module):
         mean, log_std = self(z_o)
         noise = torch.randn_like(mean)
         u = mean + log_std.exp() * noise
-        # log N(u) less log|da/du| for a = scale * tanh(u) + bias; log(1 - tanh(u)^2) in its stable form
+        # log N(u) less log|d tanh(u)/du|, in its stable form: the density of the unit-range action tanh(u), as the
+        # release and SAC's own code compute it, so that the target entropy -act_dim means the same on every task
+        # (Humanoid's +-0.4 range included); the scaling to the task's range adds no term.
         log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
-        log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u)) - self.action_scale.log()
+        log_prob = log_prob - 2 * (math.log(2) - u - F.softplus(-2 * u))
         return torch.tanh(u) * self.action_scale + self.action_bias, log_prob.sum(-1)
 
     def deterministic(self, z_o):
@@ -240,67 +210,6 @@ class TwinQ(nn.Module):
         return torch.baddbmm(self.b3, h, self.w3).squeeze(-1)
 
 
-def compiled(fn):
-    """torch.compile(fn), or fn itself, with one message, where compilation is unavailable here."""
-    import torch._inductor.config
-
-    torch._inductor.config.fallback_random = True  # eager's random numbers: compiled and eager runs agree
-    fast = torch.compile(fn)
-
-    def call(*args):
-        nonlocal fast
-        if fast is not None:
-            try:
-                return fast(*args)
-            except Exception as e:  # no C++ compiler, an unsupported platform: compilation fails before running
-                print(f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); running eager",
-                      file=sys.stderr, flush=True)
-                fast = None
-        return fn(*args)
-
-    return call
-
-
-@contextlib.contextmanager
-def frozen(*modules: nn.Module):
-    """Gradients flow through these modules to their inputs, but their weights get none."""
-    params = [p for m in modules for p in m.parameters() if p.requires_grad]
-    for p in params:
-        p.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for p in params:
-            p.requires_grad_(True)
-
-
-class ReplayBuffer:
-    """Transitions packed in one preallocated tensor on the training device; indices are drawn there."""
-
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device):
-        self.capacity, self.size, self.ptr = capacity, 0, 0
-        self.splits = (obs_dim, act_dim, 1, obs_dim, 1)  # obs, act, reward, next_obs, terminated
-        self.data = torch.empty(capacity, sum(self.splits), device=device)
-
-    def add(self, obs, act, reward, next_obs, terminated):
-        row = np.concatenate([obs, act, [reward], next_obs, [float(terminated)]]).astype(np.float32)
-        self.data[self.ptr] = torch.from_numpy(row)
-        self.ptr, self.size = (self.ptr + 1) % self.capacity, min(self.size + 1, self.capacity)
-
-    def sample(self, batch_size: int):
-        """obs, act, reward, next_obs, terminated of a uniform minibatch."""
-        idx = torch.randint(self.size, (batch_size,), device=self.data.device)
-        obs, act, rew, next_obs, term = self.data[idx].split(self.splits, dim=1)
-        return obs, act, rew.squeeze(1), next_obs, term.squeeze(1)
-
-    def state_dict(self):
-        return {"data": self.data[: self.size].cpu(), "ptr": self.ptr}
-
-    def load_state_dict(self, state):
-        self.size, self.ptr = len(state["data"]), state["ptr"]
-        self.data[: self.size] = state["data"].to(self.data.device)
-
-
 class Agent:
     """SAC (twin Q, automatic entropy tuning) on the model network's features; only the model loss trains them."""
 
@@ -322,7 +231,7 @@ class Agent:
         self.actor_optimizer = adam(list(self.actor.parameters()) + [self.log_alpha], args.policy_lr)
         self.model_optimizer = adam(self.feats.parameters(), args.ml_lr)
         if args.compile:
-            self.critic_targets = compiled(self.critic_targets)
+            self.critic_targets = ru.compiled(self.critic_targets)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -368,7 +277,7 @@ class Agent:
         qf_loss.backward()
         self.q_optimizer.step()
 
-        with frozen(self.qf, self.feats):  # the actor's loss needs dQ/da only, not the weights' gradients
+        with ru.frozen(self.qf, self.feats):  # the actor's loss needs dQ/da only, not the weights' gradients
             actor_loss, alpha_loss = self.actor_loss(z_o)
         self.actor_optimizer.zero_grad(set_to_none=True)
         (actor_loss + alpha_loss if self.args.autotune else actor_loss).backward()
@@ -397,260 +306,63 @@ class Agent:
             o.load_state_dict(state["optimizers"][k])
 
 
-class RunningMeans:
-    """Sums of loss tensors between two reports: adding never waits for the device, pop() does, once."""
-
-    def __init__(self):
-        self.sums, self.counts = {}, {}
-
-    def add(self, values: dict):
-        for k, v in values.items():
-            self.sums[k] = self.sums[k] + v if k in self.sums else v.detach().clone()
-            self.counts[k] = self.counts.get(k, 0) + 1
-
-    def pop(self) -> dict:
-        means = {k: v.item() / self.counts[k] for k, v in self.sums.items()}
-        self.sums, self.counts = {}, {}
-        return means
-
-    def state_dict(self):
-        return {"sums": {k: v.item() for k, v in self.sums.items()}, "counts": dict(self.counts)}
-
-    def load_state_dict(self, state, device):
-        self.sums = {k: torch.tensor(v, device=device) for k, v in state["sums"].items()}
-        self.counts = dict(state["counts"])
-
-
-def evaluate(agent: Agent, envs: list, seeds: list):
-    """Returns and lengths of one episode per env with the deterministic policy, all envs stepped together."""
-    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
-    returns, lengths, running = np.zeros(len(envs)), np.zeros(len(envs), dtype=int), np.ones(len(envs), dtype=bool)
-    while running.any():
-        idx = np.flatnonzero(running)
-        for i, action in zip(idx, agent.act(obs[idx], deterministic=True)):
-            obs[i], reward, terminated, truncated, _ = envs[i].step(action)
-            returns[i] += reward
-            lengths[i] += 1
-            running[i] = not (terminated or truncated)
-    return returns, lengths
-
-
-# ---------------- run directory: config, evaluations, checkpoints ----------------
-RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
-CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
-# Arguments that may change when a run is resumed; every other one must match the checkpoint's.
-RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
-                  "eval_frequency", "log_frequency", "checkpoint_frequency")
-
-
 def checkpoint_bytes(args: Args, obs_dim: int, act_dim: int) -> int:
     """A checkpoint's size once the replay is full (it dominates): 4 bytes per stored float."""
     rows = min(args.buffer_size, args.total_timesteps)
     return rows * (2 * obs_dim + act_dim + 2) * 4 + 64 * 2**20
 
 
-def atomic_write(path: str, write):
-    """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def prepare_run_dir(args: Args, needed_bytes: int) -> str:
-    """Check the run directory (results of another run, free disk) before anything in it is replaced."""
-    run_dir = args.output_dir or f"runs/{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
-    existing = os.path.abspath(run_dir)
-    while not os.path.exists(existing):
-        existing = os.path.dirname(existing)
-    if not os.path.isdir(existing):
-        fail(f"cannot create the output directory {run_dir}: {existing} is a file")
-    free = shutil.disk_usage(existing).free
-    if free < needed_bytes:
-        fail(f"{run_dir} has {free / 2**30:.1f} GiB free, less than a checkpoint needs ({needed_bytes / 2**30:.1f} GiB)"
-             "; free space, lower --buffer-size, or pass --checkpoint-frequency 0")
-    if args.resume:
-        if not args.output_dir:
-            fail("--resume needs the --output-dir of the run to continue")
-        if not os.path.isfile(os.path.join(run_dir, "checkpoint.pt")):
-            fail(f"no checkpoint to resume in {run_dir} (is --checkpoint-frequency 0, or did the run end early?)")
-    elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
-        if not args.overwrite:
-            fail(f"{run_dir} holds another run's results: pass --resume to continue it or --overwrite to replace it")
-        for name in os.listdir(run_dir):
-            if name in RESULT_FILES or name.startswith("events.out.tfevents"):
-                os.remove(os.path.join(run_dir, name))
-    try:
-        os.makedirs(run_dir, exist_ok=True)
-        with open(os.path.join(run_dir, ".write-test"), "w"):
-            pass
-        os.remove(os.path.join(run_dir, ".write-test"))
-    except OSError as e:
-        fail(f"cannot write to the output directory {run_dir}: {e.strerror}")
-    return run_dir
-
-
-def load_checkpoint(path: str, args: Args) -> dict:
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)  # our own file: it holds RNG states
-        saved = state["args"]
-    except Exception as e:  # a truncated or foreign file fails in many ways
-        fail(f"cannot read the checkpoint {path} ({type(e).__name__}: {e}); start again with --overwrite")
-    changed = [k for k, v in asdict(args).items() if k not in RESUMABLE_ARGS and saved.get(k) != v]
-    if changed:
-        flags = ", ".join("--" + k.replace("_", "-") for k in changed)
-        fail(f"--resume with other settings than the checkpoint's: {flags}")
-    return state
-
-
-def save_checkpoint(path: str, agent: Agent, rb: ReplayBuffer, progress: dict, args: Args):
-    for name, m in agent.modules().items():
-        if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
-            fail(f"non-finite {name} weights at step {progress['step']}; the last good checkpoint is kept in {path}")
-    rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-           "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
-    state = {"args": asdict(args), "agent": agent.state_dict(), "replay": rb.state_dict(), "rng": rng, **progress}
-    atomic_write(path, lambda f: torch.save(state, f))
-
-
-def restore_rng(rng: dict):
-    torch.set_rng_state(rng["torch"])
-    np.random.set_state(rng["numpy"])
-    random.setstate(rng["python"])
-    if rng["cuda"] is not None and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(rng["cuda"])
-
-
-class EvaluationLog:
-    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go."""
-
-    def __init__(self, path: str, keep_until: int | None = None):
-        self.path = path
-        rows = []
-        if keep_until is not None and os.path.exists(path):
-            with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["global_step"]) <= keep_until]
-        def write(f):
-            f.write((",".join(CSV_FIELDS) + "\n").encode())
-            for r in rows:
-                f.write((",".join(r[k] for k in CSV_FIELDS) + "\n").encode())
-        atomic_write(path, write)
-
-    def append(self, row: dict):
-        with open(self.path, "a") as f:
-            f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in CSV_FIELDS) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-
-
-def run_config(args: Args, agent: Agent, env: gym.Env, device) -> dict:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=os.path.dirname(os.path.abspath(__file__)),
-                                capture_output=True, text=True, timeout=10).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
-    import mujoco
-    params = {name: count_params(m) for name, m in (("actor", agent.actor), ("critics", agent.qf))}
-    params["model_network"] = count_params(agent.feats)
-    return {
-        "args": asdict(args), "command": sys.argv, "git_commit": commit, "device": str(device),
-        "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
-        "dim_z_o": agent.feats.dim_z_o,
-        "dim_z_oa": agent.feats.dim_z_oa, "hidden_dims": agent.hidden_dims, "parameters": params,
-        "checkpoint_bytes_when_full": checkpoint_bytes(args, env.observation_space.shape[0], env.action_space.shape[0]),
-        "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "gymnasium": gym.__version__,
-                     "mujoco": mujoco.__version__, "numpy": np.__version__},
-    }
+def run_facts(agent: Agent, obs_dim: int, act_dim: int, device, ckpt_bytes: int) -> dict:
+    """What config.json records of this run beside its arguments."""
+    params = {name: ru.count_params(m) for name, m in (("actor", agent.actor), ("critics", agent.qf),
+                                                        ("model_network", agent.feats))}
+    return {"device": str(device), "obs_dim": obs_dim, "act_dim": act_dim, "dim_z_o": agent.feats.dim_z_o,
+            "dim_z_oa": agent.feats.dim_z_oa, "hidden_dims": agent.hidden_dims, "parameters": params,
+            "checkpoint_bytes_when_full": ckpt_bytes}
 
 
 def check_args(args: Args) -> dict:
     """Refuse contradictory or impossible settings before anything is built; returns the env kwargs."""
-    try:
-        env_kwargs = json.loads(args.env_kwargs)
-    except json.JSONDecodeError as e:
-        fail(f"--env-kwargs is not valid JSON ({e.msg}): {args.env_kwargs!r}")
-    if not isinstance(env_kwargs, dict):
-        fail(f"--env-kwargs must be a JSON object, not {args.env_kwargs!r}")
-    for name in ("total_timesteps", "learning_starts", "batch_size", "ml_batch_size", "ml_hidden", "buffer_size",
-                 "eval_frequency", "eval_episodes", "log_frequency", "hidden_dim"):
-        if getattr(args, name) < 1:
-            fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
-    if args.ml_pretrain_steps < 0 or args.checkpoint_frequency < 0:
-        fail("--ml-pretrain-steps and --checkpoint-frequency must not be negative")
-    if args.resume and args.overwrite:
-        fail("--resume continues a run and --overwrite replaces it: choose one")
-    return env_kwargs
+    positive = ("total_timesteps", "learning_starts", "batch_size", "ml_batch_size", "ml_hidden", "buffer_size",
+                "eval_frequency", "eval_episodes", "log_frequency", "hidden_dim")
+    return ru.check_flags(asdict(args), positive, ("ml_pretrain_steps",), "learning_starts")
 
 
+@ru.one_line_errors
 def main(args: Args) -> str:
-    """Train one run; returns its directory."""
+    """Train one run (the paper's Algorithm 1); returns its directory."""
     env_kwargs = check_args(args)
-    env = make_env(args.env_id, env_kwargs)
+    env = ru.make_env(args.env_id, env_kwargs)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     model_size(args.ml_size, obs_dim)  # a bad --ml-size fails here, before anything is built
-
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    if args.torch_deterministic:
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
-
+    device = ru.seed_torch(args.seed, args.threads, args.torch_deterministic, args.cuda)
     agent = Agent(args, obs_dim, act_dim, env.action_space.low, env.action_space.high, device)
-    rows = min(args.buffer_size, args.total_timesteps)
-    try:
-        rb = ReplayBuffer(rows, obs_dim, act_dim, device)
-    except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
-        size = checkpoint_bytes(args, obs_dim, act_dim) / 2**30
-        fail(f"no memory for a replay buffer of {rows} transitions ({size:.0f} GiB on {device}); lower --buffer-size")
-    run_dir = prepare_run_dir(args, checkpoint_bytes(args, obs_dim, act_dim) if args.checkpoint_frequency else 0)
-    ckpt_path = os.path.join(run_dir, "checkpoint.pt")
+    rb = ru.ReplayBuffer(min(args.buffer_size, args.total_timesteps), obs_dim, act_dim, device)
+    ckpt_bytes = checkpoint_bytes(args, obs_dim, act_dim)
+    run = ru.Run(asdict(args), ckpt_bytes)
 
-    progress = {"step": 0, "episode": 0, "wall_time": 0.0}
-    log_means, eval_means = RunningMeans(), RunningMeans()  # losses for TensorBoard, aux loss for the CSV
+    start, episode = 0, 0
+    log_means, eval_means = ru.RunningMeans(), ru.RunningMeans()  # losses for TensorBoard, aux loss for the CSV
     if args.resume:
-        state = load_checkpoint(ckpt_path, args)
+        state = run.load_checkpoint()
         agent.load_state_dict(state["agent"])
         rb.load_state_dict(state["replay"])
-        restore_rng(state["rng"])
-        progress = {k: state[k] for k in progress}
+        start, episode = state["step"], state["episode"]
         log_means.load_state_dict(state["log_means"], device)
         eval_means.load_state_dict(state["eval_means"], device)
-    else:
-        with open(os.path.join(run_dir, "config.json"), "w") as f:
-            json.dump(run_config(args, agent, env, device), f, indent=2)
-    if args.track:
-        try:
-            import wandb
-        except ImportError:
-            fail("--track needs the wandb package: pip install wandb")
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=asdict(args), name=os.path.basename(run_dir), dir=run_dir, resume="allow")
-    from torch.utils.tensorboard import SummaryWriter
-
-    # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
-    writer = SummaryWriter(run_dir, purge_step=progress["step"] + 1 if args.resume else None)
-    evaluations = EvaluationLog(os.path.join(run_dir, "evaluations.csv"), progress["step"] if args.resume else None)
-    eval_envs = [make_env(args.env_id, env_kwargs) for _ in range(args.eval_episodes)]
-    print(f"{run_dir}: {args.env_id}, model network, z_o {agent.feats.dim_z_o}-d, z_oa {agent.feats.dim_z_oa}-d, "
-          f"{device}", flush=True)
-
-    t_start, t_interval, step_interval = time.time() - progress["wall_time"], time.time(), progress["step"]
-    next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency \
-        if args.checkpoint_frequency else None
+    run.start(start, None if args.resume else run_facts(agent, obs_dim, act_dim, device, ckpt_bytes),
+              f"model network, z_o {agent.feats.dim_z_o}-d, z_oa {agent.feats.dim_z_oa}-d, {device}",
+              args.learning_starts)
+    eval_envs = [ru.make_env(args.env_id, env_kwargs, render=args.capture_video and i == 0)
+                 for i in range(args.eval_episodes)]
 
     def reset():
-        seed = seed_for(args.seed, 0, progress["episode"])
+        seed = ru.seed_for(args.seed, 0, episode)
         env.action_space.seed(seed)
         return env.reset(seed=seed)[0]
 
     obs = reset()
-    for step in range(progress["step"] + 1, args.total_timesteps + 1):
+    for step in range(start + 1, args.total_timesteps + 1):
         # act and store (Algorithm 1, lines 2-4): uniformly random actions in the first learning_starts steps
         action = env.action_space.sample() if step <= args.learning_starts else agent.act(obs[None])[0]
         next_obs, reward, terminated, truncated, info = env.step(action)
@@ -661,9 +373,7 @@ def main(args: Args) -> str:
         if step == args.learning_starts and args.ml_pretrain_steps:
             t0 = time.time()
             losses = [agent.aux_update(rb.sample(args.ml_batch_size)) for _ in range(args.ml_pretrain_steps)]
-            writer.add_scalar("losses/aux_loss", losses[-1].item(), step)
-            print(f"pre-trained the model network: {len(losses)} updates, model loss {losses[0].item():.4g} -> "
-                  f"{losses[-1].item():.4g} in {time.time() - t0:.0f} s", flush=True)
+            run.log_pretraining(step, losses, time.time() - t0, "the model network", "model")
         if step > args.learning_starts:
             if not args.freeze_model:
                 aux = {"aux_loss": agent.aux_update(rb.sample(args.ml_batch_size))}
@@ -671,54 +381,25 @@ def main(args: Args) -> str:
                 eval_means.add(aux)
             log_means.add(agent.update(rb.sample(args.batch_size)))
 
-        if step % args.log_frequency == 0 and log_means.counts:
-            means = log_means.pop()  # the one host sync of the interval
-            bad = [k for k, v in means.items() if not math.isfinite(v)]
-            if bad:
-                kept = f"the last good checkpoint is kept in {ckpt_path}" if os.path.exists(ckpt_path) else \
-                    "no checkpoint was written"
-                fail(f"non-finite {', '.join(bad)} between steps {step - args.log_frequency} and {step}; {kept}")
-            for k, v in means.items():
-                writer.add_scalar(f"losses/{k}", v, step)
-
+        if step % args.log_frequency == 0 and log_means.counts:  # the one host sync of the interval
+            run.log(step, log_means.pop(), f"between steps {step - args.log_frequency} and {step}")
         if step % args.eval_frequency == 0 or step == args.total_timesteps:
-            now = time.time()  # SPS of the training alone: the evaluation comes after
-            sps = (step - step_interval) / (now - t_interval)
-            seeds = [seed_for(args.seed, 1, step, i) for i in range(len(eval_envs))]
-            returns, lengths = evaluate(agent, eval_envs, seeds)
             aux_loss = eval_means.pop().get("aux_loss", "")
-            row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-                   "length_mean": float(lengths.mean()), "aux_loss": aux_loss, "sps": sps,
-                   "wall_time_s": time.time() - t_start}
-            evaluations.append(row)
-            writer.add_scalar("charts/step_score", row["return_mean"], step)
-            writer.add_scalar("charts/SPS", sps, step)
-            eta = (args.total_timesteps - step) / max(sps, 1e-9)
-            aux_text = f" | model loss {aux_loss:.4g}" if aux_loss != "" else ""
-            print(f"step {step}/{args.total_timesteps} | {sps:.0f} SPS | step score {row['return_mean']:.1f}"
-                  f"{aux_text} | ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}", flush=True)
-            t_interval, step_interval = time.time(), step
-
+            run.evaluate(step, lambda o: agent.act(o, deterministic=True), eval_envs, aux_loss, aux_name="model loss")
         if terminated or truncated:
-            writer.add_scalar("charts/episodic_return", info["episode"]["r"], step)
-            writer.add_scalar("charts/episodic_length", info["episode"]["l"], step)
-            progress["episode"] += 1
+            run.log_episode(step, info["episode"]["r"], info["episode"]["l"])
+            episode += 1
             # Checkpoints fall on episode boundaries: the next episode's reset is seeded, so no env state is lost.
-            if next_checkpoint and step >= next_checkpoint and step < args.total_timesteps:
-                progress.update(step=step, wall_time=time.time() - t_start)
-                save_checkpoint(ckpt_path, agent, rb, {**progress, "log_means": log_means.state_dict(),
-                                                       "eval_means": eval_means.state_dict()}, args)
-                next_checkpoint += args.checkpoint_frequency
+            if run.checkpoint_due(step):
+                run.save_checkpoint(step, agent.modules(), {
+                    "agent": agent.state_dict(), "replay": rb.state_dict(), "episode": episode,
+                    "log_means": log_means.state_dict(), "eval_means": eval_means.state_dict()})
             obs = reset()
 
-    model = {"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim,
-             "hidden_dims": agent.hidden_dims, **{k: m.state_dict() for k, m in agent.modules().items()}}
-    atomic_write(os.path.join(run_dir, "model.pt"), lambda f: torch.save(model, f))
-    writer.close()
-    env.close()
-    for e in eval_envs:
-        e.close()
-    return run_dir
+    return run.finish({"script": os.path.basename(__file__), "obs_dim": obs_dim, "act_dim": act_dim,
+                       "hidden_dims": agent.hidden_dims,
+                       **{k: m.state_dict() for k, m in agent.modules().items()}},
+                      [env, *eval_envs])
 
 
 if __name__ == "__main__":

@@ -10,25 +10,20 @@ pre-trained on the random phase's transitions, kept apart. This is the order of 
     python ppo_ofe.py --env-id Hopper-v4 --no-ofe          # PPO on raw observations
 """
 
-import copy
-import csv
-import json
 import math
 import os
-import random
-import shutil
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
 from typing import Literal
 
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import tyro
+
+import run_utils as ru
 
 
 @dataclass
@@ -114,6 +109,9 @@ class Args:
     """ablation: no BatchNorm in the OFENet"""
     freeze_ofe: bool = False
     """ablation: train the OFENet during pre-training only"""
+    ofe_standardize: bool = False
+    """diagnostic, not the paper's: standardise each unit of z_o by running statistics of the rollouts' features
+    (updated before PPO's epochs, as the normaliser is; frozen at evaluation, saved in model.pt)"""
     same_params: bool = False
     """ablation: raw observations, hidden widths raised to OFE-PPO's actor parameter count"""
 
@@ -122,6 +120,8 @@ class Args:
     """steps between evaluations (one more at the end)"""
     eval_episodes: int = 10
     """episodes of the deterministic policy per evaluation"""
+    capture_video: bool = False
+    """film the first episode of every evaluation into videos/step<N>.mp4 in the run directory (the [video] extra)"""
     output_dir: str | None = None
     """run directory (default: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
     checkpoint_frequency: int = 50_000
@@ -131,41 +131,6 @@ class Args:
     """continue the run in --output-dir from its checkpoint"""
     overwrite: bool = False
     """replace the results of an earlier run in --output-dir"""
-
-
-def fail(message: str):
-    """Bad input or an unrecoverable fault: one line on stderr, exit status 1."""
-    raise SystemExit(f"{os.path.basename(__file__)}: error: {message}")
-
-
-def make_env(env_id: str, env_kwargs: dict) -> gym.Env:
-    try:
-        env = gym.make(env_id, **env_kwargs)
-    except gym.error.Error as e:
-        fail(f"cannot make {env_id!r}: {e}")
-    except (TypeError, ValueError) as e:
-        fail(f"bad --env-kwargs for {env_id}: {e}")
-    if not isinstance(env.action_space, gym.spaces.Box):
-        fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
-    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
-        fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
-    return gym.wrappers.RecordEpisodeStatistics(env)
-
-
-def default_target_dim(env: gym.Env) -> int:
-    """The observation less its trailing external contact forces, which the reference does not predict."""
-    obs_dim, unwrapped = env.observation_space.shape[0], env.unwrapped
-    contact = getattr(unwrapped, "observation_structure", {}).get("cfrc_ext", 0)  # v5 tasks describe their layout
-    if env.spec.name == "Ant" and env.spec.version == 4 and getattr(unwrapped, "_use_contact_forces", False):
-        contact = 84
-    if env.spec.name == "Humanoid" and env.spec.version == 4:
-        contact = 84
-    return obs_dim - contact
-
-
-def seed_for(*keys: int) -> int:
-    """A seed derived from the run seed and a position (episode, evaluation): resumes need no env state."""
-    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
 
 
 # ======== OFENet: shared by every script, kept identical by tests/test_ofenet_copies.py ========
@@ -297,94 +262,6 @@ class OFENet(nn.Module):
 # ======== end of the shared OFENet block ========
 
 
-class RawFeatures(nn.Module):
-    """--no-ofe: z_o = o and z_oa = [o, a], so that the agent's code is the same with and without OFENet."""
-
-    def __init__(self, obs_dim: int, act_dim: int):
-        super().__init__()
-        self.dim_z_o, self.dim_z_oa = obs_dim, obs_dim + act_dim
-
-    def encode_obs(self, obs):
-        return obs
-
-    def encode_action(self, z_o, act):
-        return torch.cat([z_o, act], dim=-1)
-
-
-def count_params(module: nn.Module) -> int:
-    """Parameters plus BatchNorm's running statistics, as the paper's appendix counts them."""
-    buffers = sum(b.numel() for name, b in module.named_buffers() if name.endswith(("running_mean", "running_var")))
-    return sum(p.numel() for p in module.parameters()) + buffers
-
-
-def same_params_widths(obs_dim: int, act_dim: int, phi_o_params: int, dim_z_o: int, hidden: tuple) -> tuple:
-    """Hidden widths of a raw actor with as many parameters as phi_o plus the OFE actor, at most (401 for Ant's 111-d
-    observation and SAC's 256-256), keeping the widths' ratio. Counted as the paper's appendix table counts them:
-    the hidden layers and one output layer of act_dim units."""
-    def actor_params(in_dim, widths):
-        sizes = (in_dim, *widths, act_dim)
-        return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
-
-    budget, first = phi_o_params + actor_params(dim_z_o, hidden), hidden[0]
-    scaled = lambda w: tuple(round(w * h / hidden[0]) for h in hidden)
-    while actor_params(obs_dim, scaled(first + 1)) <= budget:
-        first += 1
-    return scaled(first)
-
-
-def compiled(fn):
-    """torch.compile(fn), or fn itself, with one message, where compilation is unavailable here."""
-    import torch._inductor.config
-
-    torch._inductor.config.fallback_random = True  # eager's random numbers: compiled and eager runs agree
-    fast = torch.compile(fn)
-
-    def call(*args):
-        nonlocal fast
-        if fast is not None:
-            try:
-                return fast(*args)
-            except Exception as e:  # no C++ compiler, an unsupported platform: compilation fails before running
-                print(f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); running eager",
-                      file=sys.stderr, flush=True)
-                fast = None
-        return fn(*args)
-
-    return call
-
-
-class ReplayBuffer:
-    """Transitions packed in one preallocated tensor on the training device; indices are drawn there."""
-
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device):
-        self.capacity, self.size, self.ptr = capacity, 0, 0
-        self.splits = (obs_dim, act_dim, 1, obs_dim, 1)  # obs, act, reward, next_obs, terminated
-        self.data = torch.empty(capacity, sum(self.splits), device=device)
-
-    def add(self, obs, act, reward, next_obs, terminated):
-        row = np.concatenate([obs, act, [reward], next_obs, [float(terminated)]]).astype(np.float32)
-        self.data[self.ptr] = torch.from_numpy(row)
-        self.ptr, self.size = (self.ptr + 1) % self.capacity, min(self.size + 1, self.capacity)
-
-    def sample(self, batch_size: int):
-        """obs, act, reward, next_obs, terminated of a uniform minibatch."""
-        idx = torch.randint(self.size, (batch_size,), device=self.data.device)
-        obs, act, rew, next_obs, term = self.data[idx].split(self.splits, dim=1)
-        return obs, act, rew.squeeze(1), next_obs, term.squeeze(1)
-
-    def target_variance(self, target_dim: int) -> float:
-        """Mean variance of the auxiliary target (next_obs[:target_dim]) over the stored transitions."""
-        start = sum(self.splits[:3])
-        return self.data[: self.size, start:start + target_dim].var(0).mean().item()
-
-    def state_dict(self):
-        return {"data": self.data[: self.size].cpu(), "ptr": self.ptr}
-
-    def load_state_dict(self, state):
-        self.size, self.ptr = len(state["data"]), state["ptr"]
-        self.data[: self.size] = state["data"].to(self.data.device)
-
-
 class ObsNormalizer(nn.Module):
     """Running mean and variance of observations (Chan et al.'s parallel update), clipped normalisation.
 
@@ -471,13 +348,14 @@ class Agent:
                                 args.ofe_activation, args.ofe_block, batchnorm=not args.no_bn,
                                 action_branch=False).to(device)
         else:
-            self.feats = RawFeatures(obs_dim, act_dim).to(device)
+            self.feats = ru.RawFeatures(obs_dim, act_dim).to(device)
             if args.same_params:
                 ofe = OFENet(obs_dim, act_dim, target_dim, args.ofe_layers, args.ofe_units, args.ofe_activation,
                              args.ofe_block, batchnorm=not args.no_bn, action_branch=False)
-                hidden = same_params_widths(obs_dim, act_dim, count_params(ofe.phi_o), ofe.dim_z_o, hidden)
+                hidden = ru.same_params_widths(obs_dim, act_dim, ru.count_params(ofe.phi_o), ofe.dim_z_o, hidden)
         self.hidden_dims = hidden
         self.normalizer = ObsNormalizer(obs_dim, args.obs_clip).to(device)
+        self.z_norm = ObsNormalizer(self.feats.dim_z_o, args.obs_clip).to(device) if args.ofe_standardize else None
         self.actor = Actor(self.feats.dim_z_o, act_dim, hidden, args.log_std_init, action_low, action_high).to(device)
         self.critic = mlp(self.feats.dim_z_o, hidden, 1, out_std=1.0).to(device)
 
@@ -489,12 +367,17 @@ class Agent:
             if self.learn_aux else None
         self.ofe_loss = self.feats.aux_loss if self.learn_aux else None
         if args.compile:
-            self.ofe_loss = compiled(self.ofe_loss) if self.learn_aux else None
+            self.ofe_loss = ru.compiled(self.ofe_loss) if self.learn_aux else None
+
+    def encode(self, obs_n):
+        """z_o of normalised observations (standardised with --ofe-standardize)."""
+        z_o = self.feats.encode_obs(obs_n)
+        return z_o if self.z_norm is None else self.z_norm(z_o)
 
     @torch.no_grad()
     def features(self, obs):
         """z_o of raw observations: normalised, then through the OFENet in eval() mode."""
-        return self.feats.encode_obs(self.normalizer(torch.as_tensor(obs, dtype=torch.float32, device=self.device)))
+        return self.encode(self.normalizer(torch.as_tensor(obs, dtype=torch.float32, device=self.device)))
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -520,15 +403,17 @@ class Agent:
         """PPO's epochs over one rollout (normalised observations, actions, log-probs, advantages, returns)."""
         args, n = self.args, len(rollout["obs"])
         adv = (rollout["adv"] - rollout["adv"].mean()) / (rollout["adv"].std() + 1e-8)  # per rollout
-        losses = RunningMeans()
+        losses = ru.RunningMeans()
         with torch.no_grad():  # the features do not change during the epochs: one pass for the whole rollout
-            z_o_all = self.feats.encode_obs(rollout["obs"])
+            if self.z_norm is not None:
+                self.z_norm.update(self.feats.encode_obs(rollout["obs"]))
+            z_o_all = self.encode(rollout["obs"])
         for _ in range(args.update_epochs):
             for idx in torch.randperm(n, device=self.device).split(args.minibatch_size):
                 obs, act, z_o = rollout["obs"][idx], rollout["act"][idx], z_o_all[idx]
                 if args.no_aux:  # the critic's loss trains the OFENet: its one pass in train() mode
                     self.feats.train()
-                    z_critic = self.feats.encode_obs(obs)
+                    z_critic = self.encode(obs)
                     self.feats.eval()
                 else:
                     z_critic = z_o
@@ -548,7 +433,9 @@ class Agent:
         return {k: v / losses.counts[k] for k, v in losses.sums.items()}
 
     def modules(self):
-        return {"feats": self.feats, "normalizer": self.normalizer, "actor": self.actor, "critic": self.critic}
+        z_norm = {} if self.z_norm is None else {"z_norm": self.z_norm}
+        return {"feats": self.feats, "normalizer": self.normalizer, **z_norm, "actor": self.actor,
+                "critic": self.critic}
 
     def optimizers(self):
         opts = {"agent": self.optimizer, "ofe": self.ofe_optimizer}
@@ -584,317 +471,81 @@ def advantages_and_returns(rew, val, ended, bootstrap, gamma: float, lam: float)
     return adv, ret
 
 
-def env_state(env: gym.Env):
-    """What a resumed run needs to finish the episode under way exactly: for MuJoCo tasks the simulator's
-    integration state, the task's random generator and the time limit's step count; None elsewhere."""
-    import mujoco
-
-    unwrapped, limit = env.unwrapped, env
-    while not hasattr(limit, "_elapsed_steps") and hasattr(limit, "env"):
-        limit = limit.env
-    if not (hasattr(unwrapped, "model") and hasattr(unwrapped, "data")):
-        return None
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION
-    physics = np.empty(mujoco.mj_stateSize(unwrapped.model, spec))
-    mujoco.mj_getState(unwrapped.model, unwrapped.data, physics, spec)
-    return {"physics": physics, "rng": copy.deepcopy(unwrapped.np_random.bit_generator.state),
-            "elapsed_steps": getattr(limit, "_elapsed_steps", None)}
-
-
-def set_env_state(env: gym.Env, state) -> bool:
-    import mujoco
-
-    if state is None:
-        return False
-    env.reset()  # the wrappers' own bookkeeping starts as after a reset; the state below replaces the rest
-    unwrapped, limit = env.unwrapped, env
-    while not hasattr(limit, "_elapsed_steps") and hasattr(limit, "env"):
-        limit = limit.env
-    mujoco.mj_setState(unwrapped.model, unwrapped.data, state["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
-    unwrapped.np_random.bit_generator.state = state["rng"]
-    if state["elapsed_steps"] is not None:
-        limit._elapsed_steps = state["elapsed_steps"]
-    return True
-
-
-class RunningMeans:
-    """Sums of loss tensors between two reports: adding never waits for the device, pop() does, once."""
-
-    def __init__(self):
-        self.sums, self.counts = {}, {}
-
-    def add(self, values: dict):
-        for k, v in values.items():
-            self.sums[k] = self.sums[k] + v if k in self.sums else v.detach().clone()
-            self.counts[k] = self.counts.get(k, 0) + 1
-
-    def pop(self) -> dict:
-        means = {k: v.item() / self.counts[k] for k, v in self.sums.items()}
-        self.sums, self.counts = {}, {}
-        return means
-
-    def state_dict(self):
-        return {"sums": {k: v.item() for k, v in self.sums.items()}, "counts": dict(self.counts)}
-
-    def load_state_dict(self, state, device):
-        self.sums = {k: torch.tensor(v, device=device) for k, v in state["sums"].items()}
-        self.counts = dict(state["counts"])
-
-
-def evaluate(agent: Agent, envs: list, seeds: list):
-    """Returns and lengths of one episode per env with the deterministic policy, all envs stepped together."""
-    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
-    returns, lengths, running = np.zeros(len(envs)), np.zeros(len(envs), dtype=int), np.ones(len(envs), dtype=bool)
-    while running.any():
-        idx = np.flatnonzero(running)
-        for i, action in zip(idx, agent.act(obs[idx], deterministic=True)):
-            obs[i], reward, terminated, truncated, _ = envs[i].step(action)
-            returns[i] += reward
-            lengths[i] += 1
-            running[i] = not (terminated or truncated)
-    return returns, lengths
-
-
-# ---------------- run directory: config, evaluations, checkpoints ----------------
-RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
-CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
-# Arguments that may change when a run is resumed; every other one must match the checkpoint's.
-RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
-                  "eval_frequency", "checkpoint_frequency")
-
-
 def checkpoint_bytes(args: Args, obs_dim: int, act_dim: int) -> int:
     """A checkpoint's size once the OFENet's replay is full (it dominates): 4 bytes per stored float."""
     rows = 0 if args.no_ofe or args.same_params or args.no_aux else min(args.ofe_buffer_size, args.total_timesteps)
     return rows * (2 * obs_dim + act_dim + 2) * 4 + 64 * 2**20
 
 
-def atomic_write(path: str, write):
-    """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def prepare_run_dir(args: Args, needed_bytes: int) -> str:
-    """Check the run directory (results of another run, free disk) before anything in it is replaced."""
-    run_dir = args.output_dir or f"runs/{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
-    existing = os.path.abspath(run_dir)
-    while not os.path.exists(existing):
-        existing = os.path.dirname(existing)
-    if not os.path.isdir(existing):
-        fail(f"cannot create the output directory {run_dir}: {existing} is a file")
-    free = shutil.disk_usage(existing).free
-    if free < needed_bytes:
-        fail(f"{run_dir} has {free / 2**30:.1f} GiB free, less than a checkpoint needs ({needed_bytes / 2**30:.1f} GiB)"
-             "; free space, lower --buffer-size, or pass --checkpoint-frequency 0")
-    if args.resume:
-        if not args.output_dir:
-            fail("--resume needs the --output-dir of the run to continue")
-        if not os.path.isfile(os.path.join(run_dir, "checkpoint.pt")):
-            fail(f"no checkpoint to resume in {run_dir} (is --checkpoint-frequency 0, or did the run end early?)")
-    elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
-        if not args.overwrite:
-            fail(f"{run_dir} holds another run's results: pass --resume to continue it or --overwrite to replace it")
-        for name in os.listdir(run_dir):
-            if name in RESULT_FILES or name.startswith("events.out.tfevents"):
-                os.remove(os.path.join(run_dir, name))
-    try:
-        os.makedirs(run_dir, exist_ok=True)
-        with open(os.path.join(run_dir, ".write-test"), "w"):
-            pass
-        os.remove(os.path.join(run_dir, ".write-test"))
-    except OSError as e:
-        fail(f"cannot write to the output directory {run_dir}: {e.strerror}")
-    return run_dir
-
-
-def load_checkpoint(path: str, args: Args) -> dict:
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)  # our own file: it holds RNG states
-        saved = state["args"]
-    except Exception as e:  # a truncated or foreign file fails in many ways
-        fail(f"cannot read the checkpoint {path} ({type(e).__name__}: {e}); start again with --overwrite")
-    changed = [k for k, v in asdict(args).items() if k not in RESUMABLE_ARGS and saved.get(k) != v]
-    if changed:
-        flags = ", ".join("--" + k.replace("_", "-") for k in changed)
-        fail(f"--resume with other settings than the checkpoint's: {flags}")
-    return state
-
-
-def save_checkpoint(path: str, agent: Agent, rb: ReplayBuffer | None, progress: dict, args: Args):
-    for name, m in agent.modules().items():
-        if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
-            fail(f"non-finite {name} weights at step {progress['step']}; the last good checkpoint is kept in {path}")
-    rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-           "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
-    state = {"args": asdict(args), "agent": agent.state_dict(), "replay": rb.state_dict() if rb else None, "rng": rng,
-             **progress}
-    atomic_write(path, lambda f: torch.save(state, f))
-
-
-def restore_rng(rng: dict):
-    torch.set_rng_state(rng["torch"])
-    np.random.set_state(rng["numpy"])
-    random.setstate(rng["python"])
-    if rng["cuda"] is not None and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(rng["cuda"])
-
-
-class EvaluationLog:
-    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go."""
-
-    def __init__(self, path: str, keep_until: int | None = None):
-        self.path = path
-        rows = []
-        if keep_until is not None and os.path.exists(path):
-            with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["global_step"]) <= keep_until]
-        def write(f):
-            f.write((",".join(CSV_FIELDS) + "\n").encode())
-            for r in rows:
-                f.write((",".join(r[k] for k in CSV_FIELDS) + "\n").encode())
-        atomic_write(path, write)
-
-    def append(self, row: dict):
-        with open(self.path, "a") as f:
-            f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in CSV_FIELDS) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-
-
-def run_config(args: Args, agent: Agent, env: gym.Env, target_dim: int, device) -> dict:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=os.path.dirname(os.path.abspath(__file__)),
-                                capture_output=True, text=True, timeout=10).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
-    import mujoco
-    params = {name: count_params(m) for name, m in (("actor", agent.actor), ("critic", agent.critic))}
+def run_facts(agent: Agent, obs_dim: int, act_dim: int, target_dim: int, device, ckpt_bytes: int) -> dict:
+    """What config.json records of this run beside its arguments."""
+    params = {name: ru.count_params(m) for name, m in (("actor", agent.actor), ("critic", agent.critic))}
     if agent.use_ofe:
-        params.update({f"ofenet_{k}": count_params(m) for k, m in agent.feats.named_children()})
-    return {
-        "args": asdict(args), "command": sys.argv, "git_commit": commit, "device": str(device),
-        "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
-        "target_dim": target_dim if agent.learn_aux else None, "dim_z_o": agent.feats.dim_z_o,
-        "dim_z_oa": agent.feats.dim_z_oa, "hidden_dims": agent.hidden_dims, "parameters": params,
-        "checkpoint_bytes_when_full": checkpoint_bytes(args, env.observation_space.shape[0], env.action_space.shape[0]),
-        "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "gymnasium": gym.__version__,
-                     "mujoco": mujoco.__version__, "numpy": np.__version__},
-    }
+        params.update({f"ofenet_{k}": ru.count_params(m) for k, m in agent.feats.named_children()})
+    return {"device": str(device), "obs_dim": obs_dim, "act_dim": act_dim,
+            "target_dim": target_dim if agent.learn_aux else None, "dim_z_o": agent.feats.dim_z_o,
+            "dim_z_oa": agent.feats.dim_z_oa, "hidden_dims": agent.hidden_dims, "parameters": params,
+            "checkpoint_bytes_when_full": ckpt_bytes}
 
 
 def check_args(args: Args) -> dict:
     """Refuse contradictory or impossible settings before anything is built; returns the env kwargs."""
-    try:
-        env_kwargs = json.loads(args.env_kwargs)
-    except json.JSONDecodeError as e:
-        fail(f"--env-kwargs is not valid JSON ({e.msg}): {args.env_kwargs!r}")
-    if not isinstance(env_kwargs, dict):
-        fail(f"--env-kwargs must be a JSON object, not {args.env_kwargs!r}")
-    ablations = [f for f in ("no_aux", "no_bn", "freeze_ofe") if getattr(args, f)]
-    raw = [f for f in ("no_ofe", "same_params") if getattr(args, f)]
-    if raw and ablations:
-        fail(f"--{raw[0].replace('_', '-')} uses no OFENet, so --{ablations[0].replace('_', '-')} means nothing")
-    if args.no_aux and args.freeze_ofe:
-        fail("--freeze-ofe keeps the OFENet its pre-training gave, and --no-aux has no pre-training")
-    if args.ofe_block == "densenet" and args.ofe_layers > 0 and args.ofe_units % args.ofe_layers:
-        fail(f"--ofe-units ({args.ofe_units}) must be divisible by --ofe-layers ({args.ofe_layers})")
-    if args.ofe_block == "resnet" and args.ofe_layers % 2:
-        fail(f"--ofe-block resnet needs an even --ofe-layers (two per block), not {args.ofe_layers}")
-    for name in ("ofe_layers", "ofe_units", "total_timesteps", "minibatch_size", "ofe_batch_size", "ofe_buffer_size",
-                 "ofe_pretrain_batch_size", "eval_frequency", "eval_episodes", "hidden_dim", "num_envs", "horizon",
-                 "update_epochs"):
-        if getattr(args, name) < 1:
-            fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
-    if args.ofe_pretrain_steps < 0 or args.checkpoint_frequency < 0 or args.learning_starts < 0:
-        fail("--ofe-pretrain-steps, --checkpoint-frequency and --learning-starts must not be negative")
-    if args.resume and args.overwrite:
-        fail("--resume continues a run and --overwrite replaces it: choose one")
-    return env_kwargs
+    positive = ("ofe_layers", "ofe_units", "total_timesteps", "minibatch_size", "ofe_batch_size", "ofe_buffer_size",
+                "ofe_pretrain_batch_size", "eval_frequency", "eval_episodes", "hidden_dim", "num_envs", "horizon",
+                "update_epochs")
+    if args.ofe_standardize and (args.no_ofe or args.same_params):
+        ru.fail("--ofe-standardize standardises the OFENet's features, and this run has none")
+    random_phase = "learning_starts" if not (args.no_ofe or args.same_params or args.no_aux) else None
+    return ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps", "learning_starts"), random_phase)
 
 
+@ru.one_line_errors
 def main(args: Args) -> str:
-    """Train one run; returns its directory."""
+    """Train one run (the paper's Algorithm 1, as the authors' release ran it for PPO); returns its directory."""
     env_kwargs = check_args(args)
-    envs = [make_env(args.env_id, env_kwargs) for _ in range(args.num_envs)]
+    envs = [ru.make_env(args.env_id, env_kwargs) for _ in range(args.num_envs)]
     obs_dim, act_dim = envs[0].observation_space.shape[0], envs[0].action_space.shape[0]
-    target_dim = default_target_dim(envs[0]) if args.ofe_target_dim is None else args.ofe_target_dim
-    if not 1 <= target_dim <= obs_dim:
-        fail(f"--ofe-target-dim must lie in [1, {obs_dim}] for {args.env_id}, not {target_dim}")
-
-    random.seed(args.seed)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    if args.torch_deterministic:
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    device = torch.device("cuda" if args.cuda and torch.cuda.is_available() else "cpu")
-
+    target_dim = ru.target_dim_for(envs[0], args.ofe_target_dim)
+    device = ru.seed_torch(args.seed, args.threads, args.torch_deterministic, args.cuda)
     agent = Agent(args, obs_dim, act_dim, envs[0].action_space.low, envs[0].action_space.high, target_dim, device)
     random_steps = args.learning_starts if agent.learn_aux else 0  # the random phase feeds pre-training only
     # As in the authors' release, pre-training draws from a buffer of its own (the random phase's transitions);
     # the OFENet's replay and the normaliser only ever see on-policy data.
-    pretrain_rb, rb = None, None
-    try:
-        if random_steps:
-            rows = min(random_steps, args.total_timesteps) + args.num_envs
-            pretrain_rb = ReplayBuffer(rows, obs_dim, act_dim, device)
-        if agent.learn_aux and not args.freeze_ofe:  # raw transitions, normalised when sampled
-            rows = max(min(args.ofe_buffer_size, args.total_timesteps - random_steps), 0) + args.num_envs
-            rb = ReplayBuffer(rows, obs_dim, act_dim, device)
-    except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
-        size = checkpoint_bytes(args, obs_dim, act_dim) / 2**30
-        fail(f"no memory for the OFENet's replay ({size:.0f} GiB on {device}); lower --ofe-buffer-size")
-    run_dir = prepare_run_dir(args, checkpoint_bytes(args, obs_dim, act_dim) if args.checkpoint_frequency else 0)
-    ckpt_path = os.path.join(run_dir, "checkpoint.pt")
+    pretrain_rb, rb, flag = None, None, "--ofe-buffer-size"
+    if random_steps:
+        pretrain_rb = ru.ReplayBuffer(min(random_steps, args.total_timesteps) + args.num_envs, obs_dim, act_dim,
+                                      device, flag)
+    if agent.learn_aux and not args.freeze_ofe:  # raw transitions, normalised when sampled
+        rows = max(min(args.ofe_buffer_size, args.total_timesteps - random_steps), 0) + args.num_envs
+        rb = ru.ReplayBuffer(rows, obs_dim, act_dim, device, flag)
+    ckpt_bytes = checkpoint_bytes(args, obs_dim, act_dim)
+    run = ru.Run(asdict(args), ckpt_bytes, flag)
 
-    progress = {"step": 0, "wall_time": 0.0}
-    log_means, eval_means = RunningMeans(), RunningMeans()  # losses for TensorBoard, aux loss for the CSV
+    step = 0
+    log_means, eval_means = ru.RunningMeans(), ru.RunningMeans()  # losses for TensorBoard, aux loss for the CSV
     ep_return, ep_length = np.zeros(args.num_envs), np.zeros(args.num_envs, dtype=int)
     if args.resume:
-        state = load_checkpoint(ckpt_path, args)
+        state = run.load_checkpoint()
         agent.load_state_dict(state["agent"])
         if rb is not None:
             rb.load_state_dict(state["replay"])
-        restore_rng(state["rng"])
-        progress = {k: state[k] for k in progress}
+        step = state["step"]
         log_means.load_state_dict(state["log_means"], device)
         eval_means.load_state_dict(state["eval_means"], device)
-        if all(set_env_state(env, s) for env, s in zip(envs, state["env_states"])):
+        if all(ru.set_env_state(env, s) for env, s in zip(envs, state["env_states"])):
             obs, ep_return, ep_length = state["obs"], state["ep_return"], state["ep_length"]
         else:  # not a MuJoCo task: the episodes under way start again
             print("resume: this task's state cannot be saved, so its episodes start again", file=sys.stderr)
-            obs = np.stack([env.reset(seed=seed_for(args.seed, 3, progress["step"], i))[0]
-                            for i, env in enumerate(envs)])
-            ep_return[:], ep_length[:] = 0, 0
+            obs = np.stack([env.reset(seed=ru.seed_for(args.seed, 3, step, i))[0] for i, env in enumerate(envs)])
     else:
-        with open(os.path.join(run_dir, "config.json"), "w") as f:
-            json.dump(run_config(args, agent, envs[0], target_dim, device), f, indent=2)
-        obs = np.stack([env.reset(seed=seed_for(args.seed, 0, i))[0] for i, env in enumerate(envs)])
+        obs = np.stack([env.reset(seed=ru.seed_for(args.seed, 0, i))[0] for i, env in enumerate(envs)])
         for i, env in enumerate(envs):
-            env.action_space.seed(seed_for(args.seed, 2, i))
-    if args.track:
-        try:
-            import wandb
-        except ImportError:
-            fail("--track needs the wandb package: pip install wandb")
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=asdict(args), name=os.path.basename(run_dir), dir=run_dir, resume="allow")
-    from torch.utils.tensorboard import SummaryWriter
-
-    # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
-    writer = SummaryWriter(run_dir, purge_step=progress["step"] + 1 if args.resume else None)
-    evaluations = EvaluationLog(os.path.join(run_dir, "evaluations.csv"), progress["step"] if args.resume else None)
-    eval_envs = [make_env(args.env_id, env_kwargs) for _ in range(args.eval_episodes)]
-    print(f"{run_dir}: {args.env_id}, {'OFENet ' + args.ofe_block if agent.use_ofe else 'raw observations'}, "
-          f"z_o {agent.feats.dim_z_o}-d, {args.num_envs} env(s), {device}", flush=True)
-    t_start, t_interval, step_interval = time.time() - progress["wall_time"], time.time(), progress["step"]
+            env.action_space.seed(ru.seed_for(args.seed, 2, i))
+    run.start(step, None if args.resume else run_facts(agent, obs_dim, act_dim, target_dim, device, ckpt_bytes),
+              f"{'OFENet ' + args.ofe_block if agent.use_ofe else 'raw observations'}, z_o {agent.feats.dim_z_o}-d, "
+              f"{args.num_envs} env(s), {device}", random_steps)
+    eval_envs = [ru.make_env(args.env_id, env_kwargs, render=args.capture_video and i == 0)
+                 for i in range(args.eval_episodes)]
 
     def env_step(actions, buffer):
         """Step every env and store the transitions in `buffer`; an ended episode is reset at once and its final
@@ -907,69 +558,42 @@ def main(args: Args) -> str:
             ep_length[i] += 1
             next_obs[i] = final_obs[i]
             if term[i] or trunc[i]:
-                writer.add_scalar("charts/episodic_return", ep_return[i], progress["step"] + i + 1)
-                writer.add_scalar("charts/episodic_length", ep_length[i], progress["step"] + i + 1)
+                run.log_episode(step + i + 1, ep_return[i], ep_length[i])
                 ep_return[i], ep_length[i] = 0, 0
                 next_obs[i] = env.reset()[0]  # unseeded: the env's generator continues, and checkpoints save it
-        if buffer is not None:
-            for i in range(args.num_envs):
+            if buffer is not None:
                 buffer.add(obs[i], actions[i], rew[i], final_obs[i], term[i])
         return next_obs, final_obs, rew, term, trunc
 
-    def after_steps(step_before):
-        """Evaluate when the step count crosses a multiple of --eval-frequency; the last evaluation waits for the
-        last update, so that it scores the policy model.pt holds."""
-        if progress["step"] // args.eval_frequency != step_before // args.eval_frequency \
-                and progress["step"] < args.total_timesteps:
+    def evaluate_now():
+        aux_loss = eval_means.pop().get("aux_loss", "")
+        run.evaluate(step, lambda o: agent.act(o, deterministic=True), eval_envs, aux_loss,
+                     lambda: agent.normalizer(rb.next_obs())[:, :target_dim].var(0).mean().item())
+
+    def evaluate_if_due(step_before):
+        # the last evaluation waits for the last update, so that it scores the policy model.pt holds
+        if step // args.eval_frequency != step_before // args.eval_frequency and step < args.total_timesteps:
             evaluate_now()
 
-    def evaluate_now():
-        nonlocal t_interval, step_interval
-        step = progress["step"]
-        now = time.time()  # SPS of the training alone: the evaluation comes after
-        sps = (step - step_interval) / (now - t_interval)
-        returns, lengths = evaluate(agent, eval_envs, [seed_for(args.seed, 1, step, i) for i in range(len(eval_envs))])
-        aux_loss = eval_means.pop().get("aux_loss", "")
-        row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-               "length_mean": float(lengths.mean()), "aux_loss": aux_loss, "sps": sps,
-               "wall_time_s": time.time() - t_start}
-        evaluations.append(row)
-        writer.add_scalar("charts/step_score", row["return_mean"], step)
-        writer.add_scalar("charts/SPS", sps, step)
-        eta = (args.total_timesteps - step) / max(sps, 1e-9)
-        aux_text = ""
-        if aux_loss != "":  # a working OFENet explains most of its target's variance
-            target = agent.normalizer(rb.data[: rb.size, sum(rb.splits[:3]):sum(rb.splits[:4])])[:, :target_dim]
-            writer.add_scalar("losses/aux_target_var", target.var(0).mean().item(), step)
-            aux_text = f" | aux loss {aux_loss:.4g} (target variance {target.var(0).mean().item():.4g})"
-        print(f"step {step}/{args.total_timesteps} | {sps:.0f} SPS | step score {row['return_mean']:.1f}"
-              f"{aux_text} | ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}", flush=True)
-        t_interval, step_interval = time.time(), step
-
     # random phase: uniformly random actions, the OFENet's pre-training data (paper sec. 5.2)
-    while progress["step"] < min(random_steps, args.total_timesteps):
+    while step < min(random_steps, args.total_timesteps):
         obs = env_step(np.stack([env.action_space.sample() for env in envs]), pretrain_rb)[0]
-        progress["step"] += args.num_envs
-        after_steps(progress["step"] - args.num_envs)
+        step += args.num_envs
+        evaluate_if_due(step - args.num_envs)
     if random_steps and not args.resume:  # on unnormalised observations, as in the release
         t0 = time.time()
         losses = [agent.aux_update(pretrain_rb.sample(args.ofe_pretrain_batch_size), normalize=False)
                   for _ in range(args.ofe_pretrain_steps)]
-        if losses:
-            writer.add_scalar("losses/aux_loss", losses[-1].item(), progress["step"])
-            print(f"pre-trained the OFENet: {len(losses)} updates, aux loss {losses[0].item():.4g} -> "
-                  f"{losses[-1].item():.4g} in {time.time() - t0:.0f} s", flush=True)
+        run.log_pretraining(step, losses, time.time() - t0)
 
-    next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency \
-        if args.checkpoint_frequency else None
-    while progress["step"] < args.total_timesteps:
-        # one rollout of the current policy, OFENet and normaliser: none of them changes until it is used
-        steps = min(args.horizon, math.ceil((args.total_timesteps - progress["step"]) / args.num_envs))
+    while step < args.total_timesteps:
+        # one rollout of the current policy, OFENet and normaliser
+        steps = min(args.horizon, math.ceil((args.total_timesteps - step) / args.num_envs))
         roll = {k: [] for k in ("obs", "act", "logp", "rew", "val", "ended", "bootstrap")}
         for _ in range(steps):
             with torch.no_grad():
                 raw_obs = torch.as_tensor(obs, dtype=torch.float32, device=device)
-                z_o = agent.feats.encode_obs(agent.normalizer(raw_obs))
+                z_o = agent.encode(agent.normalizer(raw_obs))
                 action, logp = agent.actor.sample(z_o)
                 value = agent.critic(z_o).squeeze(-1)
             obs, final_obs, rew, term, trunc = env_step(agent.actor.to_env(action).cpu().numpy(), rb)
@@ -982,8 +606,8 @@ def main(args: Args) -> str:
                          ("rew", torch.as_tensor(rew, dtype=torch.float32, device=device)),
                          ("ended", torch.as_tensor(term | trunc, device=device))):
                 roll[k].append(v)
-            progress["step"] += args.num_envs
-            after_steps(progress["step"] - args.num_envs)
+            step += args.num_envs
+            evaluate_if_due(step - args.num_envs)
         with torch.no_grad():  # the rollout's last step bootstraps from V(o_T) where its episode goes on
             v_last = agent.critic(agent.features(obs)).squeeze(-1)
             roll["bootstrap"][-1] = torch.where(roll["ended"][-1], roll["bootstrap"][-1], v_last)
@@ -992,8 +616,8 @@ def main(args: Args) -> str:
                                           args.gamma, args.gae_lambda)
         flat = lambda x: x.reshape(-1, *x.shape[2:])
 
-        # The authors' order (paper sec. 5.2's Algorithm 1 for PPO): the normaliser and the OFENet learn from the
-        # rollout first, then PPO's epochs run on the new features, its ratios against the collecting policy.
+        # The authors' order: the normaliser and the OFENet learn from the rollout first, then PPO's epochs run on
+        # the new features, its ratios against the policy that collected the rollout.
         agent.normalizer.update(flat(roll["obs"]))
         if rb is not None:
             for _ in range(args.horizon):
@@ -1002,33 +626,21 @@ def main(args: Args) -> str:
                 eval_means.add(aux)
         log_means.add(agent.update({"obs": agent.normalizer(flat(roll["obs"])), "act": flat(roll["act"]),
                                     "logp": flat(roll["logp"]), "adv": flat(adv), "ret": flat(ret)}))
-
-        means = log_means.pop()  # the one host sync of the rollout
-        bad = [k for k, v in means.items() if not math.isfinite(v)]
-        if bad:
-            kept = f"the last good checkpoint is kept in {ckpt_path}" if os.path.exists(ckpt_path) else \
-                "no checkpoint was written"
-            fail(f"non-finite {', '.join(bad)} in the rollout that ended at step {progress['step']}; {kept}")
-        for k, v in means.items():
-            writer.add_scalar(f"losses/{k}", v, progress["step"])
+        run.log(step, log_means.pop(), f"in the rollout that ended at step {step}")  # the rollout's one host sync
 
         # checkpoints fall on rollout boundaries; the envs' simulator states go with them
-        if next_checkpoint and progress["step"] >= next_checkpoint and progress["step"] < args.total_timesteps:
-            progress["wall_time"] = time.time() - t_start
-            save_checkpoint(ckpt_path, agent, rb, {
-                **progress, "log_means": log_means.state_dict(), "eval_means": eval_means.state_dict(),
-                "env_states": [env_state(env) for env in envs], "obs": obs, "ep_return": ep_return,
-                "ep_length": ep_length}, args)
-            next_checkpoint = (progress["step"] // args.checkpoint_frequency + 1) * args.checkpoint_frequency
+        if run.checkpoint_due(step):
+            run.save_checkpoint(step, agent.modules(), {
+                "agent": agent.state_dict(), "replay": rb.state_dict() if rb else None,
+                "log_means": log_means.state_dict(), "eval_means": eval_means.state_dict(),
+                "env_states": [ru.env_state(env) for env in envs], "obs": obs, "ep_return": ep_return,
+                "ep_length": ep_length})
 
     evaluate_now()  # the final evaluation, of the policy that model.pt holds
-    model = {"args": asdict(args), "obs_dim": obs_dim, "act_dim": act_dim, "target_dim": target_dim,
-             "hidden_dims": agent.hidden_dims, **{k: m.state_dict() for k, m in agent.modules().items()}}
-    atomic_write(os.path.join(run_dir, "model.pt"), lambda f: torch.save(model, f))
-    writer.close()
-    for e in envs + eval_envs:
-        e.close()
-    return run_dir
+    return run.finish({"script": os.path.basename(__file__), "obs_dim": obs_dim, "act_dim": act_dim,
+                       "target_dim": target_dim, "hidden_dims": agent.hidden_dims,
+                       **{k: m.state_dict() for k, m in agent.modules().items()}},
+                      [*envs, *eval_envs])
 
 
 if __name__ == "__main__":

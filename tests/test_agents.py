@@ -6,6 +6,8 @@ import pytest
 import torch
 from conftest import load_script
 
+import run_utils as ru
+
 AGENTS = ["sac_ofe.py", "td3_ofe.py"]
 
 
@@ -61,7 +63,7 @@ def test_no_aux_lets_the_critic_loss_train_the_ofenet(script):
 def test_actor_loss_gives_no_gradient_to_critics_or_ofenet(script):
     m, agent = make_agent(script, no_aux=True)
     z_o = agent.feats.encode_obs(torch.randn(8, 11)).detach()
-    with m.frozen(agent.qf, agent.feats):
+    with ru.frozen(agent.qf, agent.feats):
         loss = agent.actor_loss(z_o)
         loss = sum(loss) if isinstance(loss, tuple) else loss
     loss.backward()
@@ -96,7 +98,7 @@ def test_td3_noise_is_clipped_and_actions_stay_in_bounds():
 def test_td3_same_params_widths_match_the_ofe_actor():
     m = load_script("td3_ofe.py")
     net = m.OFENet(111, 8, target_dim=27)
-    widths = m.same_params_widths(111, 8, m.count_params(net.phi_o), net.dim_z_o, (400, 300))
+    widths = ru.same_params_widths(111, 8, ru.count_params(net.phi_o), net.dim_z_o, (400, 300))
     count = lambda in_dim, w: (in_dim + 1) * w[0] + (w[0] + 1) * w[1] + (w[1] + 1) * 8
-    budget = m.count_params(net.phi_o) + count(net.dim_z_o, (400, 300))
+    budget = ru.count_params(net.phi_o) + count(net.dim_z_o, (400, 300))
     assert widths == (574, 430) and count(111, widths) <= budget < count(111, (575, 431))

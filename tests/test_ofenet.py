@@ -4,6 +4,7 @@ import gymnasium as gym
 import pytest
 import torch
 
+import run_utils as ru
 import sac_ofe as s
 
 
@@ -17,10 +18,10 @@ def test_hopper_dims():
 
 def test_ant_parameter_counts_match_paper_appendix():
     net = s.OFENet(111, 8, target_dim=27)
-    assert s.count_params(net.phi_o) == 51_840
+    assert ru.count_params(net.phi_o) == 51_840
     actor = s.Actor(net.dim_z_o, 8, 256, -torch.ones(8), torch.ones(8))
-    assert sum(s.count_params(m) for m in (actor.fc1, actor.fc2, actor.fc_mean)) == 157_960
-    assert s.same_params_widths(111, 8, 51_840, net.dim_z_o, (256, 256)) == (401, 401)
+    assert sum(ru.count_params(m) for m in (actor.fc1, actor.fc2, actor.fc_mean)) == 157_960
+    assert ru.same_params_widths(111, 8, 51_840, net.dim_z_o, (256, 256)) == (401, 401)
 
 
 @pytest.mark.parametrize("block,layers", [("densenet", 2), ("densenet", 8), ("mlp", 1), ("mlp", 4), ("resnet", 2),
@@ -98,9 +99,9 @@ def test_actor_log_prob_matches_torch_distributions():
     ("Ant-v5", {"include_cfrc_ext_in_observation": False}, 27, 27),
     ("Humanoid-v4", {}, 376, 292), ("Humanoid-v5", {}, 348, 270)])
 def test_default_target_leaves_out_contact_forces(env_id, kwargs, obs_dim, target_dim):
-    env = s.make_env(env_id, kwargs)
+    env = ru.make_env(env_id, kwargs)
     assert env.observation_space.shape == (obs_dim,)
-    assert s.default_target_dim(env) == target_dim
+    assert ru.default_target_dim(env) == target_dim
 
 
 def test_aux_loss_explains_most_of_the_target_variance(random_transitions):
@@ -138,5 +139,5 @@ def test_shared_block_needs_nothing_but_torch():
 
 def test_make_env_refuses_discrete_actions():
     with pytest.raises(SystemExit, match="Discrete"):
-        s.make_env("CartPole-v1", {})
-    assert isinstance(s.make_env("Hopper-v5", {}).action_space, gym.spaces.Box)
+        ru.make_env("CartPole-v1", {})
+    assert isinstance(ru.make_env("Hopper-v5", {}).action_space, gym.spaces.Box)

@@ -5,6 +5,8 @@ import pytest
 import torch
 from conftest import TINY_ARGS, load_script, run_script
 
+import run_utils as ru
+
 ppo = load_script("ppo_ofe.py")
 
 
@@ -51,24 +53,24 @@ def test_normalizer_round_trips_through_model_pt(tmp_path):
     # two rollouts of 100: as in the authors' release, the random phase's observations are not counted
     assert model["normalizer"]["count"] == 200
     args = ppo.Args(**model["args"])
-    env = ppo.make_env("Hopper-v4", {})
+    env = ru.make_env("Hopper-v4", {})
     agent = ppo.Agent(args, 11, 3, env.action_space.low, env.action_space.high, 11, "cpu")
     for k, m in agent.modules().items():
         m.load_state_dict(model[k])
     assert torch.equal(agent.normalizer.mean, model["normalizer"]["mean"])
-    returns, lengths = ppo.evaluate(agent, [env], [0])
+    returns, lengths = ru.evaluate(lambda o: agent.act(o, deterministic=True), [env], [0])
     assert lengths[0] >= 1
 
 
 @pytest.mark.parametrize("env_id", ["Hopper-v4", "Ant-v5"])
 def test_env_state_continues_an_episode_exactly(env_id):
-    env, clone = ppo.make_env(env_id, {}), ppo.make_env(env_id, {})
+    env, clone = ru.make_env(env_id, {}), ru.make_env(env_id, {})
     env.reset(seed=0)
     clone.reset(seed=99)
     rng = np.random.default_rng(0)
     for _ in range(25):
         env.step(rng.uniform(-0.3, 0.3, env.action_space.shape))
-    assert ppo.set_env_state(clone, ppo.env_state(env))
+    assert ru.set_env_state(clone, ru.env_state(env))
     for _ in range(40):
         a = rng.uniform(-0.3, 0.3, env.action_space.shape)
         assert np.array_equal(env.step(a)[0], clone.step(a)[0])

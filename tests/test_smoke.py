@@ -4,6 +4,8 @@ import pytest
 import torch
 from conftest import TINY_ARGS, load_script, read_csv, read_json, run_script, tensorboard_tags
 
+import run_utils as ru
+
 FLAGS = {
     "ofe": [],
     "raw": ["--no-ofe"],
@@ -82,10 +84,10 @@ def test_model_pt_evaluates_the_policy_later(tmp_path, script):
     m = load_script(script)
     model = torch.load(out / "model.pt", weights_only=True)
     args = m.Args(**{k: tuple(v) if isinstance(v, list) else v for k, v in model["args"].items()})
-    env = m.make_env(args.env_id, {})
+    env = ru.make_env(args.env_id, {})
     agent = m.Agent(args, model["obs_dim"], model["act_dim"], env.action_space.low, env.action_space.high,
                     model["target_dim"], "cpu")
     for k, module in agent.modules().items():
         module.load_state_dict(model[k])
-    returns, lengths = m.evaluate(agent, [env], [0])
+    returns, lengths = ru.evaluate(lambda o: agent.act(o, deterministic=True), [env], [0])
     assert lengths[0] >= 1 and returns[0] != 0

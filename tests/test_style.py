@@ -22,13 +22,22 @@ def test_every_args_field_has_a_docstring(path):
     assert fields and not missing, f"{path}: no docstring under {missing}"
 
 
-@pytest.mark.parametrize("path", SCRIPTS[:5])
-def test_scripts_import_no_other_script(path):
+def local_imports(path):
     tree = ast.parse(open(os.path.join(ROOT, path)).read())
     imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    local = {p[:-3] for p in os.listdir(ROOT) if p.endswith(".py")} | {"benchmark", "tests"}
-    assert not imported & local, f"{path} imports {imported & local}"
+    local = {p[:-3] for p in os.listdir(ROOT) if p.endswith(".py")} | {"benchmark", "tests", "ofenet"}
+    return imported & local
+
+
+@pytest.mark.parametrize("path", SCRIPTS[:5])
+def test_scripts_import_no_other_script(path):
+    """A script imports the shared plumbing module and nothing else of this project."""
+    assert local_imports(path) == {"run_utils"}, f"{path} imports {local_imports(path)}"
+
+
+def test_the_shared_module_imports_no_script():
+    assert local_imports("run_utils.py") == set()
 
 
 def test_readme_commands_are_the_ones_ci_runs():

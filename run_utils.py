@@ -1,0 +1,594 @@
+"""What every training script needs that is not its algorithm: CleanRL's `cleanrl_utils` for this project.
+
+Refusals (`fail`, `one_line_errors`), the env factory, seeding, the replay buffer, evaluation with optional video,
+and `Run`: the run directory with its refusals, config.json, evaluations.csv, TensorBoard, progress lines and
+checkpoints. Everything here takes plain values (dicts, paths, modules, callables), never a script's `Args` or
+`Agent`, and imports no script, so it reads alone. The algorithms, their networks and the OFENet stay in the scripts.
+"""
+
+import contextlib
+import copy
+import csv
+import functools
+import inspect
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+
+
+# ---------------- refusals: one line, exit status 1 ----------------
+class Refusal(SystemExit):
+    """Bad input or an unrecoverable fault. Uncaught it exits with status 1 and its message on stderr."""
+
+
+def fail(message: str):
+    raise Refusal(message)
+
+
+def one_line_errors(main):
+    """Decorate a script's main: a refusal anywhere in the run becomes '<script>: error: <message>'."""
+    prog = os.path.basename(inspect.getfile(main))
+
+    @functools.wraps(main)
+    def wrapped(*args, **kwargs):
+        try:
+            return main(*args, **kwargs)
+        except Refusal as e:
+            raise SystemExit(f"{prog}: error: {e}") from None
+
+    return wrapped
+
+
+def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_phase: str | None = None) -> dict:
+    """The refusals every script shares, before anything is built; returns the env kwargs. `random_phase` names the
+    flag of the random-action steps when the run has such a phase."""
+    try:
+        env_kwargs = json.loads(args["env_kwargs"])
+    except json.JSONDecodeError as e:
+        fail(f"--env-kwargs is not valid JSON ({e.msg}): {args['env_kwargs']!r}")
+    if not isinstance(env_kwargs, dict):
+        fail(f"--env-kwargs must be a JSON object, not {args['env_kwargs']!r}")
+    flag = lambda name: "--" + name.replace("_", "-")
+    ablations = [f for f in ("no_aux", "no_bn", "freeze_ofe") if args.get(f)]
+    raw = [f for f in ("no_ofe", "same_params") if args.get(f)]
+    if raw and ablations:
+        fail(f"{flag(raw[0])} uses no OFENet, so {flag(ablations[0])} means nothing")
+    if args.get("no_aux") and args.get("freeze_ofe"):
+        fail("--freeze-ofe keeps the OFENet its pre-training gave, and --no-aux has no pre-training")
+    if args.get("ofe_block") == "densenet" and args["ofe_layers"] > 0 and args["ofe_units"] % args["ofe_layers"]:
+        fail(f"--ofe-units ({args['ofe_units']}) must be divisible by --ofe-layers ({args['ofe_layers']})")
+    if args.get("ofe_block") == "resnet" and args["ofe_layers"] % 2:
+        fail(f"--ofe-block resnet needs an even --ofe-layers (two per block), not {args['ofe_layers']}")
+    for name in positive:
+        if args[name] < 1:
+            fail(f"{flag(name)} must be positive, not {args[name]}")
+    for name in ("seed", "checkpoint_frequency", *non_negative):
+        if args[name] < 0:
+            fail(f"{flag(name)} must not be negative, not {args[name]}")
+    if random_phase and args[random_phase] >= args["total_timesteps"]:
+        fail(f"{flag(random_phase)} ({args[random_phase]}) must be below --total-timesteps "
+             f"({args['total_timesteps']}): the run would act at random and train nothing")
+    if args["resume"] and args["overwrite"]:
+        fail("--resume continues a run and --overwrite replaces it: choose one")
+    return env_kwargs
+
+
+# ---------------- environments ----------------
+def make_env(env_id: str, env_kwargs: dict, render: bool = False) -> gym.Env:
+    try:
+        env = gym.make(env_id, **env_kwargs, **({"render_mode": "rgb_array"} if render else {}))
+    except gym.error.Error as e:
+        fail(f"cannot make {env_id!r}: {e}")
+    except (TypeError, ValueError) as e:
+        fail(f"bad --env-kwargs for {env_id}: {e}")
+    if not isinstance(env.action_space, gym.spaces.Box):
+        fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
+    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
+        fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
+    return gym.wrappers.RecordEpisodeStatistics(env)
+
+
+def default_target_dim(env: gym.Env) -> int:
+    """The observation less its trailing external contact forces, which the reference does not predict."""
+    obs_dim, unwrapped = env.observation_space.shape[0], env.unwrapped
+    contact = getattr(unwrapped, "observation_structure", {}).get("cfrc_ext", 0)  # v5 tasks describe their layout
+    if env.spec.name == "Ant" and env.spec.version == 4 and getattr(unwrapped, "_use_contact_forces", False):
+        contact = 84
+    if env.spec.name == "Humanoid" and env.spec.version == 4:
+        contact = 84
+    return obs_dim - contact
+
+
+def target_dim_for(env: gym.Env, flag_value: int | None) -> int:
+    """--ofe-target-dim, or the default; refused outside [1, obs_dim]."""
+    obs_dim = env.observation_space.shape[0]
+    target_dim = default_target_dim(env) if flag_value is None else flag_value
+    if not 1 <= target_dim <= obs_dim:
+        fail(f"--ofe-target-dim must lie in [1, {obs_dim}] for {env.spec.id}, not {target_dim}")
+    return target_dim
+
+
+def seed_for(*keys: int) -> int:
+    """A seed derived from the run seed and a position (episode, evaluation): resumes need no env state."""
+    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
+
+
+def env_state(env: gym.Env):
+    """What a resumed run needs to finish the episode under way exactly: for MuJoCo tasks the simulator's
+    integration state, the task's random generator and the time limit's step count; None elsewhere."""
+    import mujoco
+
+    unwrapped, limit = env.unwrapped, env
+    while not hasattr(limit, "_elapsed_steps") and hasattr(limit, "env"):
+        limit = limit.env
+    if not (hasattr(unwrapped, "model") and hasattr(unwrapped, "data")):
+        return None
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    physics = np.empty(mujoco.mj_stateSize(unwrapped.model, spec))
+    mujoco.mj_getState(unwrapped.model, unwrapped.data, physics, spec)
+    return {"physics": physics, "rng": copy.deepcopy(unwrapped.np_random.bit_generator.state),
+            "elapsed_steps": getattr(limit, "_elapsed_steps", None)}
+
+
+def set_env_state(env: gym.Env, state) -> bool:
+    import mujoco
+
+    if state is None:
+        return False
+    env.reset()  # the wrappers' own bookkeeping starts as after a reset; the state below replaces the rest
+    unwrapped, limit = env.unwrapped, env
+    while not hasattr(limit, "_elapsed_steps") and hasattr(limit, "env"):
+        limit = limit.env
+    mujoco.mj_setState(unwrapped.model, unwrapped.data, state["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
+    unwrapped.np_random.bit_generator.state = state["rng"]
+    if state["elapsed_steps"] is not None:
+        limit._elapsed_steps = state["elapsed_steps"]
+    return True
+
+
+# ---------------- torch ----------------
+def seed_torch(seed: int, threads: int, deterministic: bool, cuda: bool) -> torch.device:
+    """Seed Python, NumPy and torch; set the threads and determinism; return the training device."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    if threads:
+        torch.set_num_threads(threads)
+    if deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    return torch.device("cuda" if cuda and torch.cuda.is_available() else "cpu")
+
+
+def compiled(fn):
+    """torch.compile(fn), or fn itself, with one message, where compilation is unavailable here."""
+    import torch._inductor.config
+
+    torch._inductor.config.fallback_random = True  # eager's random numbers: compiled and eager runs agree
+    fast = torch.compile(fn)
+
+    def call(*args):
+        nonlocal fast
+        if fast is not None:
+            try:
+                return fast(*args)
+            except Exception as e:  # no C++ compiler, an unsupported platform: compilation fails before running
+                print(f"torch.compile failed ({type(e).__name__}: {str(e).splitlines()[0][:200]}); running eager",
+                      file=sys.stderr, flush=True)
+                fast = None
+        return fn(*args)
+
+    return call
+
+
+@contextlib.contextmanager
+def frozen(*modules: nn.Module):
+    """Gradients flow through these modules to their inputs, but their weights get none."""
+    params = [p for m in modules for p in m.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
+class RawFeatures(nn.Module):
+    """--no-ofe: z_o = o and z_oa = [o, a], so that the agent's code is the same with and without OFENet."""
+
+    def __init__(self, obs_dim: int, act_dim: int):
+        super().__init__()
+        self.dim_z_o, self.dim_z_oa = obs_dim, obs_dim + act_dim
+
+    def encode_obs(self, obs):
+        return obs
+
+    def encode_action(self, z_o, act):
+        return torch.cat([z_o, act], dim=-1)
+
+
+def count_params(module: nn.Module) -> int:
+    """Parameters plus BatchNorm's running statistics, as the paper's appendix counts them."""
+    buffers = sum(b.numel() for name, b in module.named_buffers() if name.endswith(("running_mean", "running_var")))
+    return sum(p.numel() for p in module.parameters()) + buffers
+
+
+def same_params_widths(obs_dim: int, act_dim: int, phi_o_params: int, dim_z_o: int, hidden: tuple) -> tuple:
+    """Hidden widths of a raw actor with as many parameters as phi_o plus the OFE actor, at most (401 for Ant's 111-d
+    observation and SAC's 256-256), keeping the widths' ratio. Counted as the paper's appendix table counts them:
+    the hidden layers and one output layer of act_dim units."""
+    def actor_params(in_dim, widths):
+        sizes = (in_dim, *widths, act_dim)
+        return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+    budget, first = phi_o_params + actor_params(dim_z_o, hidden), hidden[0]
+    scaled = lambda w: tuple(round(w * h / hidden[0]) for h in hidden)
+    while actor_params(obs_dim, scaled(first + 1)) <= budget:
+        first += 1
+    return scaled(first)
+
+
+class ReplayBuffer:
+    """Transitions packed in one preallocated tensor on the training device; indices are drawn there."""
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int, device, flag: str = "--buffer-size"):
+        self.capacity, self.size, self.ptr = capacity, 0, 0
+        self.splits = (obs_dim, act_dim, 1, obs_dim, 1)  # obs, act, reward, next_obs, terminated
+        try:
+            self.data = torch.empty(capacity, sum(self.splits), device=device)
+        except RuntimeError:  # torch's allocator refuses a buffer that memory cannot hold
+            size = capacity * sum(self.splits) * 4 / 2**30
+            fail(f"no memory for a replay buffer of {capacity} transitions ({size:.1f} GiB on {device}); lower {flag}")
+
+    def add(self, obs, act, reward, next_obs, terminated):
+        row = np.concatenate([obs, act, [reward], next_obs, [float(terminated)]]).astype(np.float32)
+        self.data[self.ptr] = torch.from_numpy(row)
+        self.ptr, self.size = (self.ptr + 1) % self.capacity, min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int):
+        """obs, act, reward, next_obs, terminated of a uniform minibatch."""
+        idx = torch.randint(self.size, (batch_size,), device=self.data.device)
+        obs, act, rew, next_obs, term = self.data[idx].split(self.splits, dim=1)
+        return obs, act, rew.squeeze(1), next_obs, term.squeeze(1)
+
+    def next_obs(self):
+        """Every stored next observation: the auxiliary task's targets."""
+        start = sum(self.splits[:3])
+        return self.data[: self.size, start:start + self.splits[3]]
+
+    def state_dict(self):
+        return {"data": self.data[: self.size].cpu(), "ptr": self.ptr}
+
+    def load_state_dict(self, state):
+        self.size, self.ptr = len(state["data"]), state["ptr"]
+        self.data[: self.size] = state["data"].to(self.data.device)
+
+
+class RunningMeans:
+    """Sums of loss tensors between two reports: adding never waits for the device, pop() does, once."""
+
+    def __init__(self):
+        self.sums, self.counts = {}, {}
+
+    def add(self, values: dict):
+        for k, v in values.items():
+            self.sums[k] = self.sums[k] + v if k in self.sums else v.detach().clone()
+            self.counts[k] = self.counts.get(k, 0) + 1
+
+    def pop(self) -> dict:
+        means = {k: v.item() / self.counts[k] for k, v in self.sums.items()}
+        self.sums, self.counts = {}, {}
+        return means
+
+    def state_dict(self):
+        return {"sums": {k: v.item() for k, v in self.sums.items()}, "counts": dict(self.counts)}
+
+    def load_state_dict(self, state, device):
+        self.sums = {k: torch.tensor(v, device=device) for k, v in state["sums"].items()}
+        self.counts = dict(state["counts"])
+
+
+# ---------------- evaluation and video ----------------
+def evaluate(policy, envs: list, seeds: list, videos: dict | None = None):
+    """Returns and lengths of one episode per env with `policy` (a batch of observations -> a batch of actions),
+    all envs stepped together. `videos` maps env indices (envs made with render=True) to the mp4 files to film."""
+    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
+    returns, lengths, running = np.zeros(len(envs)), np.zeros(len(envs), dtype=int), np.ones(len(envs), dtype=bool)
+    frames = {i: [envs[i].render()] for i in videos or {}}
+    while running.any():
+        idx = np.flatnonzero(running)
+        for i, action in zip(idx, policy(obs[idx])):
+            obs[i], reward, terminated, truncated, _ = envs[i].step(action)
+            returns[i] += reward
+            lengths[i] += 1
+            running[i] = not (terminated or truncated)
+            if i in frames:
+                frames[i].append(envs[i].render())
+    for i, path in (videos or {}).items():
+        write_video(path, frames[i], fps=envs[i].metadata.get("render_fps", 30))
+    return returns, lengths
+
+
+def video_backend() -> str | None:
+    """Set MUJOCO_GL for headless rendering when there is no display: EGL, else OSMesa. Returns a reason when
+    nothing renders here (one line, for the caller to print), None when filming works."""
+    try:
+        import imageio  # noqa: F401
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        return "videos need imageio and imageio-ffmpeg: pip install -e '.[video]'"
+    candidates = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else \
+        (["glfw"] if os.environ.get("DISPLAY") else []) + ["egl", "osmesa"]
+    reasons = []
+    for backend in candidates:
+        # a fresh interpreter per try: MuJoCo binds its GL backend once per process
+        code = ("import gymnasium as gym; e = gym.make('InvertedPendulum-v4', render_mode='rgb_array');"
+                " e.reset(seed=0); assert e.render().shape[2] == 3")
+        proc = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, MUJOCO_GL=backend),
+                              capture_output=True, text=True, timeout=120)
+        if proc.returncode == 0:
+            os.environ["MUJOCO_GL"] = backend
+            return None
+        reasons.append(f"{backend}: {(proc.stderr.strip().splitlines() or ['failed'])[-1][:120]}")
+    return "no MuJoCo rendering backend works here (" + "; ".join(reasons) + ")"
+
+
+def write_video(path: str, frames: list, fps: int):
+    import imageio
+
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}.mp4"  # a killed run leaves no half-written video under the real name
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=1) as writer:
+        for frame in frames:
+            writer.append_data(frame)
+    os.replace(tmp, path)
+
+
+# ---------------- the run directory ----------------
+RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
+CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
+# Arguments that may change when a run is resumed; every other one must match the checkpoint's.
+RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
+                  "eval_frequency", "log_frequency", "checkpoint_frequency", "capture_video")
+
+
+def atomic_write(path: str, write):
+    """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class EvaluationLog:
+    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go."""
+
+    def __init__(self, path: str, keep_until: int | None = None):
+        self.path = path
+        rows = []
+        if keep_until is not None and os.path.exists(path):
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["global_step"]) <= keep_until]
+
+        def write(f):
+            f.write((",".join(CSV_FIELDS) + "\n").encode())
+            for r in rows:
+                f.write((",".join(r[k] for k in CSV_FIELDS) + "\n").encode())
+        atomic_write(path, write)
+
+    def append(self, row: dict):
+        with open(self.path, "a") as f:
+            f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in CSV_FIELDS) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
+    """Check the run directory (results of another run, free disk) before anything in it is replaced."""
+    run_dir = args["output_dir"] or f"runs/{args['env_id']}__{args['exp_name']}__{args['seed']}__{int(time.time())}"
+    existing = os.path.abspath(run_dir)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        fail(f"cannot create the output directory {run_dir}: {existing} is a file")
+    free = shutil.disk_usage(existing).free
+    if free < needed_bytes:
+        fail(f"{run_dir} has {free / 2**30:.1f} GiB free, less than a checkpoint needs ({needed_bytes / 2**30:.1f} GiB)"
+             f"; free space, lower {buffer_flag}, or pass --checkpoint-frequency 0")
+    if args["resume"]:
+        if not args["output_dir"]:
+            fail("--resume needs the --output-dir of the run to continue")
+        if not os.path.isfile(os.path.join(run_dir, "checkpoint.pt")):
+            fail(f"no checkpoint to resume in {run_dir} (is --checkpoint-frequency 0, or did the run end early?)")
+    elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
+        if not args["overwrite"]:
+            fail(f"{run_dir} holds another run's results: pass --resume to continue it or --overwrite to replace it")
+        for name in os.listdir(run_dir):
+            if name in RESULT_FILES or name.startswith("events.out.tfevents") or name == "wandb_id.txt":
+                os.remove(os.path.join(run_dir, name))
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, ".write-test"), "w"):
+            pass
+        os.remove(os.path.join(run_dir, ".write-test"))
+    except OSError as e:
+        fail(f"cannot write to the output directory {run_dir}: {e.strerror}")
+    return run_dir
+
+
+def versions() -> dict:
+    import mujoco
+
+    return {"python": sys.version.split()[0], "torch": str(torch.__version__), "gymnasium": gym.__version__,
+            "mujoco": mujoco.__version__, "numpy": np.__version__}
+
+
+def git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=os.path.dirname(os.path.abspath(__file__)),
+                              capture_output=True, text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+class Run:
+    """One run's directory and everything written to it, from the arguments as a dict (dataclasses.asdict):
+    refusals before anything is replaced, config.json, evaluations.csv, TensorBoard, wandb, progress lines,
+    checkpoints (with every random generator's state) and model.pt."""
+
+    def __init__(self, args: dict, checkpoint_bytes: int, buffer_flag: str = "--buffer-size"):
+        self.args = args
+        if args["track"]:  # refused before anything is written, so the same command works once wandb is there
+            try:
+                import wandb  # noqa: F401
+            except ImportError:
+                fail("--track needs the wandb package: pip install wandb")
+        self.video_off = video_backend() if args.get("capture_video") else None
+        self.dir = prepare_run_dir(args, checkpoint_bytes if args["checkpoint_frequency"] else 0, buffer_flag)
+        self.checkpoint_path = os.path.join(self.dir, "checkpoint.pt")
+        self.wall_time, freq = 0.0, args["checkpoint_frequency"]
+        self.next_checkpoint = freq or None
+
+    def load_checkpoint(self) -> dict:
+        """The checkpoint's state, refused if unreadable or made with other settings; restores the random generators."""
+        try:
+            state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)  # ours: it holds RNGs
+            saved = state["args"]
+        except Exception as e:  # a truncated or foreign file fails in many ways
+            fail(f"cannot read the checkpoint {self.checkpoint_path} ({type(e).__name__}: {e}); start again with "
+                 "--overwrite")
+        changed = [k for k, v in self.args.items() if k not in RESUMABLE_ARGS and saved.get(k) != v]
+        if changed:
+            flags = ", ".join("--" + k.replace("_", "-") for k in changed)
+            fail(f"--resume with other settings than the checkpoint's: {flags}")
+        rng = state["rng"]
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+        if rng["cuda"] is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(rng["cuda"])
+        self.wall_time, freq = state["wall_time"], self.args["checkpoint_frequency"]
+        self.next_checkpoint = (state["step"] // freq + 1) * freq if freq else None
+        return state
+
+    def start(self, step: int, config: dict | None, description: str, learning_starts: int = 0):
+        """Open the logs at `step` (0, or the checkpoint's); a new run writes config.json (with the run's own facts)."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        resumed = self.args["resume"]
+        if config is not None:
+            with open(os.path.join(self.dir, "config.json"), "w") as f:
+                json.dump({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
+                           "versions": versions()}, f, indent=2)
+        if self.args["track"]:
+            import wandb
+
+            id_path = os.path.join(self.dir, "wandb_id.txt")  # a resumed run continues the same wandb run
+            if not os.path.exists(id_path):
+                atomic_write(id_path, lambda f: f.write(wandb.util.generate_id().encode()))
+            with open(id_path) as f:
+                run_id = f.read().strip()
+            wandb.init(project=self.args["wandb_project_name"], entity=self.args["wandb_entity"], id=run_id,
+                       resume="allow", sync_tensorboard=True, config=self.args, name=os.path.basename(self.dir),
+                       dir=self.dir)
+        # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
+        self.writer = SummaryWriter(self.dir, purge_step=step + 1 if resumed else None)
+        self.evaluations = EvaluationLog(os.path.join(self.dir, "evaluations.csv"), step if resumed else None)
+        if self.video_off:
+            print(f"--capture-video: {self.video_off}; training goes on without video", file=sys.stderr, flush=True)
+        print(f"{self.dir}: {self.args['env_id']}, {description}", flush=True)
+        self.learning_starts = learning_starts
+        self.t_start, self.t_interval, self.step_interval = time.time() - self.wall_time, time.time(), step
+
+    def log(self, step: int, means: dict, where: str):
+        """Losses to TensorBoard; a non-finite one ends the run, keeping the last good checkpoint."""
+        bad = [k for k, v in means.items() if not math.isfinite(v)]
+        if bad:
+            kept = f"the last good checkpoint is kept in {self.checkpoint_path}" \
+                if os.path.exists(self.checkpoint_path) else "no checkpoint was written"
+            fail(f"non-finite {', '.join(bad)} {where}; {kept}")
+        for k, v in means.items():
+            self.writer.add_scalar(f"losses/{k}", v, step)
+
+    def log_episode(self, step: int, episodic_return: float, length: int):
+        self.writer.add_scalar("charts/episodic_return", episodic_return, step)
+        self.writer.add_scalar("charts/episodic_length", length, step)
+
+    def log_pretraining(self, step: int, losses: list, seconds: float, name: str = "the OFENet", loss: str = "aux"):
+        if losses:
+            self.writer.add_scalar("losses/aux_loss", losses[-1].item(), step)
+            print(f"pre-trained {name}: {len(losses)} updates, {loss} loss {losses[0].item():.4g} -> "
+                  f"{losses[-1].item():.4g} in {seconds:.0f} s", flush=True)
+
+    def eval_seeds(self, step: int, episodes: int) -> list:
+        """The seeds of the evaluation at `step`: evaluate.py --check replays them."""
+        return [seed_for(self.args["seed"], 1, step, i) for i in range(episodes)]
+
+    def evaluate(self, step: int, policy, envs: list, aux_loss="", aux_target=None, aux_name: str = "aux loss"):
+        """Score `policy` on one seeded episode per env, write the row and the progress line. The SPS is the
+        training's alone; `aux_target`, when given, computes the variance of the auxiliary task's target."""
+        now = time.time()
+        sps = (step - self.step_interval) / (now - self.t_interval)
+        film = self.args.get("capture_video") and not self.video_off
+        videos = {0: os.path.join(self.dir, "videos", f"step{step}.mp4")} if film else None
+        returns, lengths = evaluate(policy, envs, self.eval_seeds(step, len(envs)), videos)
+        row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+               "length_mean": float(lengths.mean()), "aux_loss": aux_loss, "sps": sps,
+               "wall_time_s": time.time() - self.t_start}
+        self.evaluations.append(row)
+        self.writer.add_scalar("charts/step_score", row["return_mean"], step)
+        self.writer.add_scalar("charts/SPS", sps, step)
+        aux_text = ""
+        if aux_loss != "":  # a working OFENet explains most of its target's variance
+            aux_text = f" | {aux_name} {aux_loss:.4g}"
+            if aux_target is not None:
+                target_var = aux_target()
+                self.writer.add_scalar("losses/aux_target_var", target_var, step)
+                aux_text += f" (target variance {target_var:.4g})"
+        # The random phase runs far faster than learning: its speed says nothing of the time left.
+        if self.step_interval >= self.learning_starts:
+            eta = time.strftime("%H:%M:%S", time.gmtime((self.args["total_timesteps"] - step) / max(sps, 1e-9)))
+        else:
+            eta = "once learning has run for a while"
+        print(f"step {step}/{self.args['total_timesteps']} | {sps:.0f} SPS | step score {row['return_mean']:.1f}"
+              f"{aux_text} | ETA {eta}", flush=True)
+        self.t_interval, self.step_interval = time.time(), step
+
+    def checkpoint_due(self, step: int) -> bool:
+        """Whether a checkpoint falls at `step` (the first boundary after every --checkpoint-frequency steps)."""
+        return self.next_checkpoint is not None and self.next_checkpoint <= step < self.args["total_timesteps"]
+
+    def save_checkpoint(self, step: int, modules: dict, state: dict):
+        """The whole training state (`state`, with `modules`' weights checked finite) and every generator's."""
+        for name, m in modules.items():
+            if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
+                fail(f"non-finite {name} weights at step {step}; the last good checkpoint is kept in "
+                     f"{self.checkpoint_path}")
+        rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+               "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+        full = {"args": self.args, **state, "rng": rng, "step": step, "wall_time": time.time() - self.t_start}
+        atomic_write(self.checkpoint_path, lambda f: torch.save(full, f))
+        freq = self.args["checkpoint_frequency"]
+        self.next_checkpoint = (step // freq + 1) * freq
+
+    def finish(self, model: dict, envs: list):
+        """model.pt (the networks' weights and what evaluate.py needs to rebuild them), then close everything."""
+        model = {"args": self.args, "versions": versions(), **model}
+        atomic_write(os.path.join(self.dir, "model.pt"), lambda f: torch.save(model, f))
+        self.writer.close()
+        for env in envs:
+            env.close()
+        return self.dir
