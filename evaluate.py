@@ -1,0 +1,157 @@
+"""Score, check or film a trained run from its model.pt alone.
+
+    python evaluate.py RUN_DIR                               # 10 episodes of the deterministic policy
+    python evaluate.py RUN_DIR --episodes 20 --seed 3 --stochastic
+    python evaluate.py RUN_DIR --capture-video               # films every episode into RUN_DIR/videos/
+    python evaluate.py RUN_DIR --check                       # replays the run's last evaluation exactly
+
+The env is rebuilt from the run's saved env_id and env_kwargs, the networks from the saved sizes, with the classes
+of the script that made the run (sac_ofe.py, td3_ofe.py, ppo_ofe.py or ml_sac.py, beside this file): that is the
+one place where a file of this project loads a script, and it runs none of its training code. PPO's observation
+normaliser comes with model.pt and stays frozen. The result goes to RUN_DIR/evaluate.json.
+"""
+
+import csv
+import importlib.util
+import json
+import os
+from dataclasses import dataclass
+
+import torch
+import tyro
+
+import run_utils as ru
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+SCRIPTS = ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")
+
+
+@dataclass
+class Args:
+    run_dir: tyro.conf.Positional[str]
+    """the run's directory (it holds model.pt; --check also reads evaluations.csv)"""
+    episodes: int = 10
+    """episodes to score (--check: the run's own --eval-episodes)"""
+    seed: int = 0
+    """episode i resets its env with seed + i; --stochastic also seeds the policy's sampling with it"""
+    stochastic: bool = False
+    """sample actions from the policy instead of taking its deterministic action"""
+    capture_video: bool = False
+    """film every episode into --video-dir as episode<i>.mp4 (the [video] extra)"""
+    video_dir: str | None = None
+    """where the videos go (default: RUN_DIR/videos)"""
+    check: bool = False
+    """replay the last evaluation of evaluations.csv with its very seeds; exit 1 unless return_mean matches"""
+
+
+def script_of(model: dict) -> str:
+    """The script that wrote model.pt (recorded since the plumbing module; older files tell by their arguments)."""
+    if model.get("script") in SCRIPTS:
+        return model["script"]
+    args = model["args"]
+    return "ppo_ofe.py" if "horizon" in args else "ml_sac.py" if "ml_size" in args else \
+        "td3_ofe.py" if "policy_delay" in args else "sac_ofe.py"
+
+
+def load_script(name: str):
+    """The script's module, imported for its classes only (its main() is not called)."""
+    spec = importlib.util.spec_from_file_location(name[: -len(".py")], os.path.join(ROOT, name))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def load_agent(run_dir: str):
+    """(the script's module, its Agent with model.pt's weights on the CPU, the run's Args, model.pt's contents)."""
+    path = os.path.join(run_dir, "model.pt")
+    if not os.path.isfile(path):
+        ru.fail(f"no model.pt in {run_dir}: the run has not finished (or this is not a run directory)")
+    try:
+        model = torch.load(path, map_location="cpu", weights_only=True)
+        model["args"], model["obs_dim"]
+    except Exception as e:  # a truncated or foreign file fails in many ways
+        ru.fail(f"cannot read {path} ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
+    name = script_of(model)
+    script = load_script(name)
+    try:
+        args = script.Args(**model["args"])
+        env = ru.make_env(args.env_id, json.loads(args.env_kwargs))
+        low, high = env.action_space.low, env.action_space.high
+        env.close()
+        extra = () if name == "ml_sac.py" else (model["target_dim"],)
+        agent = script.Agent(args, model["obs_dim"], model["act_dim"], low, high, *extra, "cpu")
+        for key, module in agent.modules().items():
+            module.load_state_dict(model[key])
+    except (TypeError, KeyError, RuntimeError) as e:  # unknown flags, missing networks, other shapes
+        ru.fail(f"{path} does not fit today's {name} (made by another version of it?): "
+                f"{type(e).__name__}: {str(e).splitlines()[0][:200]}")
+    return script, agent, args, model
+
+
+def last_evaluation(run_dir: str) -> dict:
+    path = os.path.join(run_dir, "evaluations.csv")
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        row = rows[-1]
+        return {"global_step": int(row["global_step"]), "return_mean": row["return_mean"]}
+    except (OSError, IndexError, KeyError, ValueError, csv.Error) as e:
+        ru.fail(f"--check needs the run's evaluations.csv, and {path} has no readable last row ({type(e).__name__})")
+
+
+@ru.one_line_errors
+def main(args: Args) -> dict:
+    for name in ("episodes",):
+        if getattr(args, name) < 1:
+            ru.fail(f"--{name} must be positive, not {getattr(args, name)}")
+    if args.check and (args.stochastic or args.capture_video):
+        ru.fail("--check replays the run's own deterministic evaluation: it takes no --stochastic or --capture-video")
+    script, agent, run_args, model = load_agent(args.run_dir)
+    torch.manual_seed(args.seed)
+    if args.check:
+        last = last_evaluation(args.run_dir)
+        episodes = run_args.eval_episodes
+        seeds = [ru.seed_for(run_args.seed, 1, last["global_step"], i) for i in range(episodes)]
+    else:
+        episodes, seeds = args.episodes, [args.seed + i for i in range(args.episodes)]
+    videos = None
+    if args.capture_video:
+        reason = ru.video_backend()
+        if reason:
+            ru.fail(f"--capture-video: {reason}")
+        video_dir = args.video_dir or os.path.join(args.run_dir, "videos")
+        videos = {i: os.path.join(video_dir, f"episode{i}.mp4") for i in range(episodes)}
+    envs = [ru.make_env(run_args.env_id, json.loads(run_args.env_kwargs), render=videos is not None)
+            for _ in range(episodes)]
+    deterministic = not args.stochastic
+    returns, lengths = ru.evaluate(lambda o: agent.act(o, deterministic=deterministic), envs, seeds, videos)
+    for env in envs:
+        env.close()
+    result = {"return_mean": float(returns.mean()), "return_std": float(returns.std()),
+              "length_mean": float(lengths.mean()), "episodes": episodes, "seeds": seeds,
+              "deterministic": deterministic, "model": os.path.abspath(os.path.join(args.run_dir, "model.pt")),
+              "script": script_of(model), "env_id": run_args.env_id, "videos": sorted((videos or {}).values()),
+              "versions": ru.versions()}
+    if args.check:
+        # evaluations.csv holds 6 significant digits: the same policy, envs and seeds give the same text
+        replayed = f"{result['return_mean']:.6g}"
+        result["check"] = {"global_step": last["global_step"], "csv_return_mean": last["return_mean"],
+                           "replayed_return_mean": replayed, "match": replayed == last["return_mean"]}
+    ru.atomic_write(os.path.join(args.run_dir, "evaluate.json"),
+                    lambda f: f.write(json.dumps(result, indent=2).encode()))
+    mode = "deterministic" if deterministic else "stochastic"
+    print(f"{args.run_dir}: {run_args.env_id}, {episodes} episodes ({mode}): return {result['return_mean']:.1f} +- "
+          f"{result['return_std']:.1f}, length {result['length_mean']:.0f}")
+    if args.check:
+        c = result["check"]
+        if not c["match"]:
+            diff = float(replayed) - float(c["csv_return_mean"])
+            ru.fail(f"--check: model.pt scores {replayed} on the seeds of step {c['global_step']}, evaluations.csv "
+                    f"says {c['csv_return_mean']} (off by {diff:+.6g})")
+        print(f"check passed: model.pt reproduces the last evaluation (step {c['global_step']}, return_mean "
+              f"{replayed})")
+    return result
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,)))
