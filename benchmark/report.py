@@ -5,12 +5,17 @@
 
 For each (task, method): the step-score curve (mean and std over seeds at the evaluation steps all
 seeds reached); the actual score (each seed's mean step score over its last `window` steps, then the
-mean over seeds, with a 95% bootstrap interval over seeds); and Table 1's measure (the highest, over
-evaluation steps, of the mean step score across seeds). A missing or corrupt evaluations.csv is
-reported and skipped, never fatal.
+mean over seeds, with a 95% Student's t interval of that mean, n seeds beside it); and Table 1's
+measure (the highest, over evaluation steps, of the mean step score across seeds). Across tasks, as
+Agarwal et al. (NeurIPS 2021) recommend: the interquartile mean of normalised scores and the
+probability of improvement P(OFE > raw), with stratified-bootstrap intervals, and a performance
+profile. Every evaluation of every seed is also written in long format. A missing or corrupt
+evaluations.csv is reported and skipped, never fatal.
 """
 
+import functools
 import json
+import math
 import os
 import sys
 from dataclasses import dataclass
@@ -22,6 +27,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import paper  # noqa: E402
 
 COLUMNS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
+LONG_COLUMNS = ["task", "method", "seed", "global_step", "return_mean"]
 
 
 @dataclass
@@ -91,13 +97,43 @@ def read_json(path: str) -> dict:
         return json.load(f)
 
 
-def bootstrap_ci(values, resamples: int = 10_000, level: float = 0.95, seed: int = 0) -> tuple:
-    """Percentile bootstrap interval of the mean over seeds."""
+@functools.cache
+def t_quantile(level: float, df: int) -> float:
+    """The t with P(|T| < t) = level for Student's t with `df` degrees of freedom (a whole number).
+
+    From the exact CDF for whole df (Abramowitz and Stegun 26.7.3-4), inverted by bisection on
+    theta = atan(t / sqrt(df)): no scipy needed.
+    """
+    if df < 1 or not 0 < level < 1:
+        raise ValueError(f"t_quantile needs df >= 1 and 0 < level < 1, not df={df}, level={level}")
+
+    def two_sided(theta):  # P(|T| < sqrt(df) tan(theta))
+        c2, term, total = math.cos(theta) ** 2, 1.0, 1.0
+        if df % 2:  # odd df: 2/pi (theta + sin cos (1 + 2/3 cos^2 + 2.4/3.5 cos^4 + ...))
+            for j in range(1, (df - 1) // 2):
+                term *= c2 * 2 * j / (2 * j + 1)
+                total += term
+            return 2 / math.pi * (theta + (math.sin(theta) * math.cos(theta) * total if df > 1 else 0.0))
+        for j in range(1, df // 2):  # even df: sin (1 + 1/2 cos^2 + 1.3/2.4 cos^4 + ...)
+            term *= c2 * (2 * j - 1) / (2 * j)
+            total += term
+        return math.sin(theta) * total
+
+    low, high = 0.0, math.pi / 2
+    for _ in range(100):
+        mid = (low + high) / 2
+        low, high = (mid, high) if two_sided(mid) < level else (low, mid)
+    return math.sqrt(df) * math.tan((low + high) / 2)
+
+
+def t_interval(values, level: float = 0.95) -> tuple:
+    """Student's t interval of the mean over seeds; (nan, nan) for fewer than two seeds: one seed has no interval."""
     values = np.asarray(values, dtype=float)
-    if len(values) < 2:
-        return float(values.mean()), float(values.mean())
-    means = np.random.default_rng(seed).choice(values, (resamples, len(values))).mean(1)
-    return float(np.quantile(means, (1 - level) / 2)), float(np.quantile(means, (1 + level) / 2))
+    n = len(values)
+    if n < 2:
+        return float("nan"), float("nan")
+    half = t_quantile(level, n - 1) * values.std(ddof=1) / math.sqrt(n)
+    return float(values.mean() - half), float(values.mean() + half)
 
 
 def actual_score(curve: pd.DataFrame, window: int) -> float:
@@ -106,9 +142,19 @@ def actual_score(curve: pd.DataFrame, window: int) -> float:
     return float(curve.loc[curve["global_step"] > last - window, "return_mean"].mean())
 
 
+def long_format(runs: list) -> pd.DataFrame:
+    """Every evaluation of every seed, one row each (the layout pandas and openrlbenchmark users plot from)."""
+    frames = [r.curve.assign(task=r.env_id, method=r.label, seed=r.seed) for r in runs]
+    if not frames:
+        return pd.DataFrame(columns=LONG_COLUMNS)
+    return pd.concat(frames, ignore_index=True)[LONG_COLUMNS].sort_values(
+        ["task", "method", "seed", "global_step"], kind="stable", ignore_index=True)
+
+
 def summarize(runs: list, window: int) -> tuple:
-    """Per (task, method): seeds, Table 1's measure, actual score with std and interval; and the mean curves."""
-    rows, curves = [], []
+    """Per (task, method): seeds, Table 1's measure, actual score with std and interval; the mean curves; and
+    each seed's actual score."""
+    rows, curves, scores = [], [], []
     groups = {}
     for run in runs:
         groups.setdefault((run.env_id, run.label), []).append(run)
@@ -116,9 +162,9 @@ def summarize(runs: list, window: int) -> tuple:
         group = sorted(group, key=lambda r: r.seed)
         wide = pd.concat([r.curve.set_index("global_step")["return_mean"].rename(r.seed) for r in group], axis=1)
         common = wide.dropna()  # the evaluation steps every seed reached
-        mean, std = common.mean(1), common.std(1, ddof=0)
+        mean, std = common.mean(axis=1), common.std(axis=1, ddof=0)
         actual = [actual_score(r.curve, window) for r in group]
-        low, high = bootstrap_ci(actual)
+        low, high = t_interval(actual)
         rows.append({"env_id": env_id, "method": label, "algo": group[0].algo, "role": group[0].role,
                      "seeds": len(group), "final_step": int(common.index.max()) if len(common) else 0,
                      "table1": float(mean.max()) if len(common) else float("nan"),
@@ -127,7 +173,9 @@ def summarize(runs: list, window: int) -> tuple:
                      "actual_ci_low": low, "actual_ci_high": high, "paper_table1": paper.table1(env_id, label)})
         curves += [{"env_id": env_id, "method": label, "global_step": int(s), "mean": float(m), "std": float(d)}
                    for s, m, d in zip(common.index, mean, std)]
-    return pd.DataFrame(rows), pd.DataFrame(curves)
+        scores += [{"env_id": env_id, "method": label, "algo": r.algo, "role": r.role, "seed": r.seed, "actual": a}
+                   for r, a in zip(group, actual)]
+    return pd.DataFrame(rows), pd.DataFrame(curves), pd.DataFrame(scores)
 
 
 def ratios(summary: pd.DataFrame) -> pd.DataFrame:
@@ -143,27 +191,175 @@ def ratios(summary: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["env_id", "algo", "table1_ratio", "actual_ratio", "paper_table1_ratio"])
 
 
+# ---------------- across tasks: Agarwal et al., "Deep RL at the edge of the statistical precipice" ----------------
+def iqm(x):
+    """Interquartile mean along the last axis: the mean of the middle half, int(n/4) values cut from each end
+    (scipy's trim_mean(x, 0.25), as rliable computes it)."""
+    x = np.sort(np.asarray(x, dtype=float), axis=-1)
+    n = x.shape[-1]
+    cut = int(0.25 * n)
+    return x[..., cut:n - cut].mean(axis=-1)
+
+
+def stratified_resamples(strata: list, reps: int, rng) -> list:
+    """Each stratum (one task's runs) resampled with replacement within itself: a (reps, n) array per stratum."""
+    return [s[rng.integers(0, len(s), (reps, len(s)))] for s in map(np.asarray, strata)]
+
+
+def improvement(x: list, y: list) -> float:
+    """P(X > Y): over tasks, the mean probability that a run of X beats a run of Y on it (ties count half)."""
+    return float(np.mean([((a[:, None] > b[None]) + 0.5 * (a[:, None] == b[None])).mean()
+                          for a, b in zip(map(np.asarray, x), map(np.asarray, y))]))
+
+
+def percentile_interval(samples, level: float = 0.95) -> tuple:
+    return float(np.quantile(samples, (1 - level) / 2)), float(np.quantile(samples, (1 + level) / 2))
+
+
+def iqm_interval(strata: list, reps: int = 5000, seed: int = 0) -> tuple:
+    """Stratified-bootstrap percentile interval of the IQM of all runs; (nan, nan) if a task has one run only."""
+    if min(map(len, strata)) < 2:
+        return float("nan"), float("nan")
+    samples = iqm(np.concatenate(stratified_resamples(strata, reps, np.random.default_rng(seed)), axis=1))
+    return percentile_interval(samples)
+
+
+def improvement_interval(x: list, y: list, reps: int = 5000, seed: int = 0) -> tuple:
+    """Stratified-bootstrap percentile interval of P(X > Y), X's and Y's runs resampled independently per task."""
+    if min(map(len, x + y)) < 2:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    xs, ys = stratified_resamples(x, reps, rng), stratified_resamples(y, reps, rng)
+    per_task = [((a[:, :, None] > b[:, None]) + 0.5 * (a[:, :, None] == b[:, None])).mean(axis=(1, 2))
+                for a, b in zip(xs, ys)]
+    return percentile_interval(np.mean(per_task, axis=0))
+
+
+def normalisers(summary: pd.DataFrame) -> pd.DataFrame:
+    """Per (task, algorithm): the score that counts as 1.0, and where it comes from.
+
+    The paper's Table 1 score of the algorithm's raw method (SAC, TD3 or PPO) on the task; for a task the
+    paper did not run, the mean actual score of our own raw method there, if positive; else none (the task
+    is left out of that algorithm's IQM and profile).
+    """
+    rows = []
+    for (env_id, algo), group in summary.groupby(["env_id", "algo"]):
+        value, source = paper.table1(env_id, algo), f"paper's Table 1 {algo}"
+        if value is None:
+            raw = group[group["role"] == "raw"]
+            value = float(raw["actual_mean"].iloc[0]) if len(raw) and raw["actual_mean"].iloc[0] > 0 else None
+            source = f"our {algo} (no paper value)" if value else f"none: no paper value and no positive {algo} run"
+        rows.append({"env_id": env_id, "algo": algo, "normaliser": value, "source": source})
+    return pd.DataFrame(rows, columns=["env_id", "algo", "normaliser", "source"])
+
+
+def aggregates(scores: pd.DataFrame, summary: pd.DataFrame) -> tuple:
+    """IQM of normalised actual scores per method, P(OFE > raw) per algorithm (both with stratified-bootstrap
+    intervals, one stratum per task), and the normalised per-seed scores."""
+    norm = normalisers(summary)
+    scored = scores.merge(norm, on=["env_id", "algo"], how="left")
+    scored["normalised"] = scored["actual"] / scored["normaliser"]
+    rows = []
+    for method, group in scored.dropna(subset=["normalised"]).groupby("method", sort=False):
+        strata = [g["normalised"].to_numpy() for _, g in group.groupby("env_id")]
+        low, high = iqm_interval(strata)
+        rows.append({"measure": "IQM", "method": method, "against": "", "algo": group["algo"].iloc[0],
+                     "tasks": len(strata), "runs": len(group), "value": float(iqm(group["normalised"].to_numpy())),
+                     "ci_low": low, "ci_high": high})
+    for algo, group in scores.groupby("algo"):
+        ofe, raw = group[group["role"] == "ofe"], group[group["role"] == "raw"]
+        tasks = sorted(set(ofe["env_id"]) & set(raw["env_id"]))
+        if not tasks:
+            continue
+        # Raw scores: a positive per-task scale changes no comparison within a task.
+        x = [ofe.loc[ofe["env_id"] == t, "actual"].to_numpy() for t in tasks]
+        y = [raw.loc[raw["env_id"] == t, "actual"].to_numpy() for t in tasks]
+        low, high = improvement_interval(x, y)
+        rows.append({"measure": "P(OFE > raw)", "method": ofe["method"].iloc[0], "against": raw["method"].iloc[0],
+                     "algo": algo, "tasks": len(tasks), "runs": sum(map(len, x + y)), "value": improvement(x, y),
+                     "ci_low": low, "ci_high": high})
+    columns = ["measure", "method", "against", "algo", "tasks", "runs", "value", "ci_low", "ci_high"]
+    return pd.DataFrame(rows, columns=columns), norm, scored
+
+
+def performance_profile(scored: pd.DataFrame, points: int = 101, reps: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Per method, the fraction of runs whose normalised score exceeds tau (each task weighted alike), with a
+    stratified-bootstrap 95% band where every task has two runs or more."""
+    scored = scored.dropna(subset=["normalised"])
+    if scored.empty:
+        return pd.DataFrame(columns=["method", "tau", "fraction", "low", "high"])
+    top = max(1.0, float(scored["normalised"].max()))
+    taus = np.linspace(min(0.0, float(scored["normalised"].min())), 1.05 * top, points)
+    frames = []
+    for method, group in scored.groupby("method", sort=False):
+        strata = [g["normalised"].to_numpy() for _, g in group.groupby("env_id")]
+        fraction = np.mean([(s[:, None] > taus).mean(axis=0) for s in strata], axis=0)
+        low = high = np.full(points, np.nan)
+        if min(map(len, strata)) >= 2:
+            samples = stratified_resamples(strata, reps, np.random.default_rng(seed))
+            boot = np.mean([(s[:, :, None] > taus).mean(axis=1) for s in samples], axis=0)  # (reps, points)
+            low, high = np.quantile(boot, 0.025, axis=0), np.quantile(boot, 0.975, axis=0)
+        frames.append(pd.DataFrame({"method": method, "tau": taus, "fraction": fraction, "low": low, "high": high}))
+    return pd.concat(frames, ignore_index=True)
+
+
 def fmt(x, digits=1):
     return "" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{x:.{digits}f}"
 
 
-def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, window: int, problems: list, title: str) -> str:
+def interval_text(low, high, n, digits=1, what="", why="") -> str:
+    """An interval with its n beside it; where there is none (one seed), that says so instead of a width of 0."""
+    if low is None or np.isnan(low):
+        return f"n={n}{what}, no interval{why}"
+    return f"[{fmt(low, digits)}, {fmt(high, digits)}], n={n}{what}"
+
+
+def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
+             problems: list, title: str) -> str:
     lines = [f"# {title}", "",
              f"Actual score: each seed's mean step score over its last {window:,} steps, mean ± std over seeds, "
-             "with a 95% bootstrap interval over seeds. Table 1: the highest mean-over-seeds step score, at the "
-             "step given. The paper's values are its Table 1 (v2 tasks, 5 seeds, 1M steps).", "",
+             "with a 95% Student's t interval of the mean (n seeds, n - 1 degrees of freedom; one seed has none). "
+             "Table 1: the highest mean-over-seeds step score, at the step given. The paper's values are its "
+             "Table 1 (v2 tasks, 5 seeds, 1M steps).", "",
              "| task | method | seeds | steps | Table 1 measure (step) | paper | actual score | 95% interval |",
              "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
     for _, r in summary.iterrows():
+        actual = fmt(r.actual_mean) + (f" ± {fmt(r.actual_std)}" if r.seeds > 1 else "")
         lines.append(f"| {r.env_id} | {r.method} | {r.seeds} | {r.final_step:,} | {fmt(r.table1)} "
-                     f"({r.table1_step:,}) | {fmt(r.paper_table1)} | {fmt(r.actual_mean)} ± {fmt(r.actual_std)} | "
-                     f"[{fmt(r.actual_ci_low)}, {fmt(r.actual_ci_high)}] |")
+                     f"({r.table1_step:,}) | {fmt(r.paper_table1)} | {actual} | "
+                     f"{interval_text(r.actual_ci_low, r.actual_ci_high, r.seeds)} |")
     if len(ratio):
         lines += ["", "OFE / raw, per algorithm:", "",
                   "| task | algorithm | Table 1 measure | actual score | paper (Table 1) |",
                   "| --- | --- | ---: | ---: | ---: |"]
         lines += [f"| {r.env_id} | {r.algo} | {fmt(r.table1_ratio, 2)} | {fmt(r.actual_ratio, 2)} | "
                   f"{fmt(r.paper_table1_ratio, 2)} |" for _, r in ratio.iterrows()]
+    lines += ["", "## Across tasks (Agarwal et al., NeurIPS 2021)", "",
+              "Normalised score: a seed's actual score divided by the paper's Table 1 score of its algorithm's raw "
+              "method (SAC, TD3 or PPO) on that task, so 1.0 is what the paper's raw method reached within 1M steps; "
+              "where the paper has no value for a task, our own raw method's mean actual score there (listed below). "
+              "IQM: the mean of the middle half of a method's normalised scores over all its (task, seed) runs. "
+              "P(OFE > raw): the probability that a seed of the OFE method scores above a seed of the raw method on "
+              "the same task (ties count half), averaged over the tasks both ran; it compares unnormalised scores, "
+              "which a per-task scale does not change. Intervals: 95% stratified bootstrap (runs resampled within "
+              "each task, 5,000 times, percentile), as rliable computes them; like any bootstrap over a few seeds "
+              "they are too narrow at 3 to 5 seeds per task, and absent where a task has one seed. IQMs of methods "
+              "run on different tasks are not comparable. Performance profile: profile.png (profile.csv).", "",
+              "| task | algorithm | 1.0 is | score |", "| --- | --- | --- | ---: |"]
+    lines += [f"| {r.env_id} | {r.algo} | {r.source} | {fmt(r.normaliser)} |" for _, r in norm.iterrows()]
+    iqms, pairs = agg[agg["measure"] == "IQM"], agg[agg["measure"] != "IQM"]
+    if len(iqms):
+        lines += ["", "| method | tasks | IQM of normalised scores | 95% interval |", "| --- | ---: | ---: | --- |"]
+        lines += [f"| {r.method} | {r.tasks} | {fmt(r.value, 3)} | "
+                  f"{interval_text(r.ci_low, r.ci_high, r.runs, 3, ' runs', ' (a task with one seed)')} |"
+                  for _, r in iqms.iterrows()]
+    if len(pairs):
+        lines += ["", "| algorithm | P(OFE > raw) | 95% interval | tasks |", "| --- | ---: | --- | ---: |"]
+        lines += [f"| {r.method} > {r.against} | {fmt(r.value, 2)} | "
+                  f"{interval_text(r.ci_low, r.ci_high, r.runs, 2, ' runs', ' (a task with one seed)')} | {r.tasks} |"
+                  for _, r in pairs.iterrows()]
+    else:
+        lines += ["", "P(OFE > raw): no task has both an OFE method and its raw method."]
     if problems:
         lines += ["", "Skipped:", ""] + [f"- {p}" for p in problems]
     return "\n".join(lines) + "\n"
@@ -212,6 +408,23 @@ def plot_bars(path: str, summary: pd.DataFrame, title: str):
     save(fig, path)
 
 
+def plot_profile(path: str, profile: pd.DataFrame):
+    """Performance profile (Agarwal et al.'s Figure 5 style): the fraction of runs above each normalised score."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for method, p in profile.groupby("method", sort=False):
+        (line,) = ax.plot(p["tau"], p["fraction"], label=method)
+        if p["low"].notna().all():
+            ax.fill_between(p["tau"], p["low"], p["high"], alpha=0.2, color=line.get_color())
+    ax.axvline(1.0, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_xlabel("normalised score τ (1.0: the paper's raw method)")
+    ax.set_ylabel("fraction of runs with score > τ")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save(fig, path)
+
+
 def save(fig, path: str):
     fig.savefig(path + ".tmp.png", dpi=110)
     os.replace(path + ".tmp.png", path)
@@ -227,25 +440,39 @@ def atomic_text(path: str, text: str):
 
 
 def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "") -> dict:
-    """Write report.md, report.csv, ratios.csv, curves.csv and plots into results_dir; returns what it found."""
+    """Write report.md, report.csv, ratios.csv, curves.csv, scores.csv, evaluations_long.csv, aggregates.csv,
+    profile.csv and plots into results_dir; returns what it found."""
     runs, problems = load_runs(results_dir)
     for p in problems:
         print(f"report: {p}", file=sys.stderr)
     if not runs:
         print(f"report: no readable runs under {results_dir}", file=sys.stderr)
         return {"runs": 0, "problems": problems}
-    summary, curves = summarize(runs, window)
+    summary, curves, scores = summarize(runs, window)
     ratio = ratios(summary)
+    agg, norm, scored = aggregates(scores, summary)
+    profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"
-    atomic_text(os.path.join(results_dir, "report.md"), markdown(summary, ratio, window, problems, title))
-    atomic_text(os.path.join(results_dir, "report.csv"), summary.to_csv(index=False))
-    atomic_text(os.path.join(results_dir, "ratios.csv"), ratio.to_csv(index=False))
-    atomic_text(os.path.join(results_dir, "curves.csv"), curves.to_csv(index=False))
-    plot_curves(os.path.join(results_dir, "curves.png"), curves)
+
+    def out(name):
+        return os.path.join(results_dir, name)
+
+    atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title))
+    atomic_text(out("report.csv"), summary.to_csv(index=False))
+    atomic_text(out("ratios.csv"), ratio.to_csv(index=False))
+    atomic_text(out("curves.csv"), curves.to_csv(index=False))
+    atomic_text(out("scores.csv"), scored.to_csv(index=False))
+    atomic_text(out("evaluations_long.csv"), long_format(runs).to_csv(index=False))
+    atomic_text(out("aggregates.csv"), agg.to_csv(index=False))
+    atomic_text(out("profile.csv"), profile.to_csv(index=False))
+    plot_curves(out("curves.png"), curves)
+    if len(profile):
+        plot_profile(out("profile.png"), profile)
     if bars:
-        plot_bars(os.path.join(results_dir, "scores.png"), summary, title)
-    print(f"report: {len(runs)} runs -> {os.path.join(results_dir, 'report.md')}")
-    return {"runs": len(runs), "problems": problems, "summary": summary, "ratios": ratio}
+        plot_bars(out("scores.png"), summary, title)
+    print(f"report: {len(runs)} runs -> {out('report.md')}")
+    return {"runs": len(runs), "problems": problems, "summary": summary, "ratios": ratio, "aggregates": agg,
+            "normalisers": norm, "scores": scored, "profile": profile}
 
 
 if __name__ == "__main__":

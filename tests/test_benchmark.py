@@ -1,6 +1,6 @@
-"""benchmark/: the smoke suite end to end (local and Ray), resume, failures, and the report's arithmetic."""
+"""benchmark/: the smoke suite end to end (local and Ray), resume, failures, the plan (tests/test_report.py: the
+report)."""
 
-import json
 import os
 import signal
 import subprocess
@@ -11,7 +11,6 @@ import pandas as pd
 from conftest import ROOT, read_csv, read_json
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
-import report  # noqa: E402
 import suites  # noqa: E402
 
 
@@ -96,65 +95,6 @@ def test_dry_run_prints_every_command_and_the_cost(tmp_path):
                and "--no-ofe" not in line)
     bad = harness("--suite", "paper", "--methods", "sac-oof", "--dry-run", check=False)
     assert bad.returncode != 0 and "unknown method 'sac-oof'" in bad.stderr and "Traceback" not in bad.stderr
-
-
-def write_run(path, env_id, label, algo, role, seed, returns, steps=None, meta=True):
-    os.makedirs(path)
-    steps = steps or [10_000 * (i + 1) for i in range(len(returns))]
-    pd.DataFrame({"global_step": steps, "return_mean": returns, "return_std": 0.0, "length_mean": 1000.0,
-                  "aux_loss": 0.1, "sps": 50.0, "wall_time_s": 1.0}).to_csv(path / "evaluations.csv", index=False)
-    if meta:
-        (path / "run.json").write_text(json.dumps({"env_id": env_id, "label": label, "algo": algo, "role": role,
-                                                   "seed": seed}))
-
-
-def test_report_on_hand_made_csvs_with_known_answers(tmp_path):
-    # SAC (OFE): seed 1 scores 0, 10, 20, 30, 40; seed 2 scores 0, 30, 10, 50, 40 (evaluations every 10k steps)
-    write_run(tmp_path / "a", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 1, [0, 10, 20, 30, 40])
-    write_run(tmp_path / "b", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 2, [0, 30, 10, 50, 40])
-    write_run(tmp_path / "c", "Hopper-v4", "SAC", "SAC", "raw", 1, [0, 5, 10, 15, 20])
-    write_run(tmp_path / "d", "Hopper-v4", "SAC", "SAC", "raw", 2, [0, 5, 10, 15, 20])
-    out = report.report(str(tmp_path), window=20_000)
-    s = out["summary"].set_index("method")
-    ofe = s.loc["SAC (OFE)"]
-    # Table 1: the highest mean over seeds: means 0, 20, 15, 40, 40 -> 40, first reached at 40k
-    assert (ofe["table1"], ofe["table1_step"]) == (40, 40_000)
-    # actual score over the last 20k steps (steps 40k and 50k): seed 1 35, seed 2 45 -> 40 +- 5
-    assert (ofe["actual_mean"], ofe["actual_std"]) == (40, 5)
-    assert (ofe["actual_ci_low"], ofe["actual_ci_high"]) == (35, 45)  # bootstrap of two seeds: their extremes
-    assert ofe["paper_table1"] == 3511.6 and s.loc["SAC", "actual_mean"] == 17.5
-    ratio = out["ratios"].iloc[0]
-    assert (ratio["table1_ratio"], ratio["actual_ratio"]) == (2.0, 40 / 17.5)
-    assert abs(ratio["paper_table1_ratio"] - 3511.6 / 3316.6) < 1e-9
-    assert "| Hopper-v4 | SAC (OFE) | 2 | 50,000 | 40.0 (40,000) | 3511.6 | 40.0 ± 5.0 | [35.0, 45.0] |" in \
-        (tmp_path / "report.md").read_text()
-
-
-def test_report_skips_corrupt_and_missing_results_and_reads_runs_made_by_hand(tmp_path):
-    write_run(tmp_path / "good", "Walker2d-v4", "TD3 (OFE)", "TD3", "ofe", 1, [1.0, 2.0])
-    (tmp_path / "corrupt").mkdir()
-    (tmp_path / "corrupt" / "run.json").write_text(json.dumps({"env_id": "Walker2d-v4", "label": "TD3", "algo": "TD3",
-                                                               "role": "raw", "seed": 1}))
-    (tmp_path / "corrupt" / "evaluations.csv").write_text("global_step,return_mean\n10,oops\n")
-    (tmp_path / "missing").mkdir()
-    (tmp_path / "missing" / "config.json").write_text("{}")
-    by_hand = tmp_path / "by_hand"
-    write_run(by_hand, None, None, None, None, None, [3.0, 4.0], meta=False)
-    (by_hand / "config.json").write_text(json.dumps({"command": ["ppo_ofe.py", "--no-ofe"], "args": {
-        "env_id": "Hopper-v5", "seed": 3, "no_ofe": True, "horizon": 2048}}))
-    out = report.report(str(tmp_path), window=100_000)
-    assert out["runs"] == 2
-    assert any("corrupt" in p and "skipped" in p for p in out["problems"])
-    assert any("missing" in p and "no evaluations.csv" in p for p in out["problems"])
-    methods = dict(zip(out["summary"]["method"], out["summary"]["env_id"]))
-    assert methods == {"TD3 (OFE)": "Walker2d-v4", "PPO": "Hopper-v5"}
-    assert "Skipped:" in (tmp_path / "report.md").read_text()
-
-
-def test_report_command_refuses_a_missing_folder(tmp_path):
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "report.py"), str(tmp_path / "nope")],
-                          capture_output=True, text=True)
-    assert proc.returncode != 0 and "no such folder" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_throughput_quick_mode_times_every_script(tmp_path):

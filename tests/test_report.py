@@ -1,0 +1,185 @@
+"""benchmark/report.py: its arithmetic on hand-made runs, its intervals' coverage, the aggregates across tasks and
+the long CSV."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import ROOT
+
+sys.path.insert(0, os.path.join(ROOT, "benchmark"))
+import report  # noqa: E402
+
+# pandas' deprecations (FutureWarning, and Pandas4Warning, a DeprecationWarning) fail these tests, so the report
+# keeps working on the pandas versions pyproject allows.
+pytestmark = pytest.mark.filterwarnings("error::FutureWarning", "error::DeprecationWarning")
+
+
+def write_run(path, env_id, label, algo, role, seed, returns, steps=None, meta=True):
+    os.makedirs(path)
+    steps = steps or [10_000 * (i + 1) for i in range(len(returns))]
+    pd.DataFrame({"global_step": steps, "return_mean": returns, "return_std": 0.0, "length_mean": 1000.0,
+                  "aux_loss": 0.1, "sps": 50.0, "wall_time_s": 1.0}).to_csv(path / "evaluations.csv", index=False)
+    if meta:
+        (path / "run.json").write_text(json.dumps({"env_id": env_id, "label": label, "algo": algo, "role": role,
+                                                   "seed": seed}))
+
+
+def write_config(path, script, returns, **args):
+    """A run made by hand: an evaluations.csv and the script's config.json, no run.json."""
+    write_run(path, None, None, None, None, None, returns, meta=False)
+    (path / "config.json").write_text(json.dumps({"command": [script], "args": args}))
+
+
+def report_cli(*args):
+    return subprocess.run([sys.executable, "-W", "error::FutureWarning", os.path.join(ROOT, "benchmark", "report.py"),
+                           *map(str, args)], capture_output=True, text=True, timeout=300)
+
+
+def test_report_on_hand_made_csvs_with_known_answers(tmp_path):
+    # SAC (OFE): seed 1 scores 0, 10, 20, 30, 40; seed 2 scores 0, 30, 10, 50, 40 (evaluations every 10k steps)
+    write_run(tmp_path / "a", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 1, [0, 10, 20, 30, 40])
+    write_run(tmp_path / "b", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 2, [0, 30, 10, 50, 40])
+    write_run(tmp_path / "c", "Hopper-v4", "SAC", "SAC", "raw", 1, [0, 5, 10, 15, 20])
+    write_run(tmp_path / "d", "Hopper-v4", "SAC", "SAC", "raw", 2, [0, 5, 10, 15, 20])
+    out = report.report(str(tmp_path), window=20_000)
+    s = out["summary"].set_index("method")
+    ofe = s.loc["SAC (OFE)"]
+    # Table 1: the highest mean over seeds: means 0, 20, 15, 40, 40 -> 40, first reached at 40k
+    assert (ofe["table1"], ofe["table1_step"]) == (40, 40_000)
+    # actual score over the last 20k steps (steps 40k and 50k): seed 1 35, seed 2 45 -> 40 +- 5
+    assert (ofe["actual_mean"], ofe["actual_std"]) == (40, 5)
+    # t interval of two seeds: 40 +- t(0.975, 1 df) 12.7062 x sample std 7.0711 / sqrt(2) = 40 +- 63.53
+    assert ofe["actual_ci_low"] == pytest.approx(40 - 63.531, abs=1e-3)
+    assert ofe["actual_ci_high"] == pytest.approx(40 + 63.531, abs=1e-3)
+    assert ofe["paper_table1"] == 3511.6 and s.loc["SAC", "actual_mean"] == 17.5
+    ratio = out["ratios"].iloc[0]
+    assert (ratio["table1_ratio"], ratio["actual_ratio"]) == (2.0, 40 / 17.5)
+    assert abs(ratio["paper_table1_ratio"] - 3511.6 / 3316.6) < 1e-9
+    assert "| Hopper-v4 | SAC (OFE) | 2 | 50,000 | 40.0 (40,000) | 3511.6 | 40.0 ± 5.0 | [-23.5, 103.5], n=2 |" in \
+        (tmp_path / "report.md").read_text()
+
+
+def test_report_skips_corrupt_and_missing_results_and_reads_runs_made_by_hand(tmp_path):
+    write_run(tmp_path / "good", "Walker2d-v4", "TD3 (OFE)", "TD3", "ofe", 1, [1.0, 2.0])
+    (tmp_path / "corrupt").mkdir()
+    (tmp_path / "corrupt" / "run.json").write_text(json.dumps({"env_id": "Walker2d-v4", "label": "TD3", "algo": "TD3",
+                                                               "role": "raw", "seed": 1}))
+    (tmp_path / "corrupt" / "evaluations.csv").write_text("global_step,return_mean\n10,oops\n")
+    (tmp_path / "missing").mkdir()
+    (tmp_path / "missing" / "config.json").write_text("{}")
+    write_config(tmp_path / "by_hand", "ppo_ofe.py", [3.0, 4.0], env_id="Hopper-v5", seed=3, no_ofe=True,
+                 horizon=2048)
+    out = report.report(str(tmp_path), window=100_000)
+    assert out["runs"] == 2
+    assert any("corrupt" in p and "skipped" in p for p in out["problems"])
+    assert any("missing" in p and "no evaluations.csv" in p for p in out["problems"])
+    methods = dict(zip(out["summary"]["method"], out["summary"]["env_id"]))
+    assert methods == {"TD3 (OFE)": "Walker2d-v4", "PPO": "Hopper-v5"}
+    text = (tmp_path / "report.md").read_text()
+    assert "Skipped:" in text
+    # one seed each: no interval, and no std of 0 that would pass for one
+    assert "n=1, no interval" in text and "± 0.0" not in text
+
+
+def test_t_quantile_matches_the_tables():
+    # Student's t, two-sided 95%: the values printed in every table (df 1, 2, 4, 9, 30)
+    for df, t in ((1, 12.7062), (2, 4.3027), (4, 2.7764), (9, 2.2622), (30, 2.0423)):
+        assert report.t_quantile(0.95, df) == pytest.approx(t, abs=1e-4)
+    assert report.t_quantile(0.90, 4) == pytest.approx(2.1318, abs=1e-4)
+    assert all(math.isnan(x) for x in report.t_interval([7.0]))
+
+
+def coverage(draw, true_mean, n, reps=20_000):
+    rng = np.random.default_rng(n)
+    hits = [low <= true_mean <= high for low, high in (report.t_interval(draw(rng, n)) for _ in range(reps))]
+    return float(np.mean(hits))
+
+
+def test_the_interval_holds_its_level_at_3_5_and_10_seeds():
+    # The report's own function on known distributions, 20,000 samples each (Monte Carlo error about 0.15 points).
+    # The old percentile bootstrap covered 76%, 84% and 90% of normal samples here.
+    normal = [coverage(lambda rng, n: rng.normal(5.0, 2.0, n), 5.0, n) for n in (3, 5, 10)]
+    assert all(abs(c - 0.95) < 0.015 for c in normal), normal  # exact for normal data
+    # Gamma with shape 4 (skewness 1, mean 4): the t interval undercovers skewed data a little (about 93.5% here);
+    # within 3 points of 95% is what it holds, and what a percentile bootstrap (74% at n=3) does not.
+    skewed = [coverage(lambda rng, n: rng.gamma(4.0, 1.0, n), 4.0, n) for n in (3, 5, 10)]
+    assert all(abs(c - 0.95) < 0.03 for c in skewed), skewed
+
+
+def test_iqm_and_probability_of_improvement_by_hand():
+    assert report.iqm([1, 2, 3, 100]) == 2.5  # one cut from each end
+    assert report.iqm(list(range(1, 9))) == 4.5  # 3, 4, 5, 6
+    assert report.iqm([5, 1, 9, 3, 7]) == 5  # int(5/4) = 1 cut each end: 3, 5, 7
+    assert report.iqm([2.0]) == 2.0
+    # Task 1: (3 vs 1) 1, (3 vs 5) 0, (5 vs 1) 1, (5 vs 5) 1/2 -> 2.5 / 4; task 2: 0 -> mean over tasks 0.3125
+    assert report.improvement([[3, 5], [0]], [[1, 5], [1]]) == 0.3125
+    # Stratified: each task keeps its runs, so IQM(0, 0, 10, 10) = 5 in every resample (a pooled bootstrap varies)
+    assert report.iqm_interval([[0.0, 0.0], [10.0, 10.0]]) == (5.0, 5.0)
+    low, high = report.iqm_interval([[0.0, 1.0, 2.0], [10.0, 11.0, 12.0]])
+    assert 0 < low < report.iqm([0, 1, 2, 10, 11, 12]) < high < 12
+    assert report.improvement_interval([[2.0, 3.0]], [[0.0, 1.0]]) == (1.0, 1.0)
+    assert all(math.isnan(x) for x in report.improvement_interval([[2.0]], [[0.0, 1.0]]))  # a task of one run
+
+
+def test_aggregates_long_csv_and_profile_on_hand_made_runs(tmp_path):
+    # Hopper (paper: SAC 3316.6): OFE seeds score 35 and 45, SAC 17.5 and 17.5 (last 20k steps)
+    write_run(tmp_path / "h1", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 1, [0, 10, 20, 30, 40])
+    write_run(tmp_path / "h2", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 2, [0, 30, 10, 50, 40])
+    write_run(tmp_path / "h3", "Hopper-v4", "SAC", "SAC", "raw", 1, [0, 5, 10, 15, 20])
+    write_run(tmp_path / "h4", "Hopper-v4", "SAC", "SAC", "raw", 2, [0, 5, 10, 15, 20])
+    # Swimmer: no paper value, so our SAC's mean (20) is 1.0; OFE 20 and 40 against SAC 10 and 30
+    for seed, (ofe, raw) in enumerate(((20, 10), (40, 30)), 1):
+        write_run(tmp_path / f"s{seed}o", "Swimmer-v4", "SAC (OFE)", "SAC", "ofe", seed, [ofe, ofe])
+        write_run(tmp_path / f"s{seed}r", "Swimmer-v4", "SAC", "SAC", "raw", seed, [raw, raw])
+    # Pusher: TD3 (OFE) alone, no paper value and no TD3 run: nothing to normalise by
+    write_run(tmp_path / "p1", "Pusher-v4", "TD3 (OFE)", "TD3", "ofe", 1, [-50.0])
+    out = report.report(str(tmp_path), window=20_000)
+
+    norm = out["normalisers"].set_index(["env_id", "algo"])
+    assert norm.loc[("Hopper-v4", "SAC"), "normaliser"] == 3316.6
+    swimmer, pusher = norm.loc[("Swimmer-v4", "SAC")], norm.loc[("Pusher-v4", "TD3")]
+    assert swimmer["normaliser"] == 20 and "our SAC" in swimmer["source"]
+    assert math.isnan(pusher["normaliser"]) and "none" in pusher["source"]
+
+    agg = out["aggregates"].set_index(["measure", "method"])
+    ofe = agg.loc[("IQM", "SAC (OFE)")]
+    # normalised 35/3316.6, 45/3316.6, 1.0, 2.0: the middle two
+    assert ofe["value"] == pytest.approx((45 / 3316.6 + 1.0) / 2) and (ofe["tasks"], ofe["runs"]) == (2, 4)
+    assert ofe["ci_low"] <= ofe["value"] <= ofe["ci_high"]
+    assert ("IQM", "TD3 (OFE)") not in agg.index
+    p = agg.loc[("P(OFE > raw)", "SAC (OFE)")]
+    # Hopper 1.0; Swimmer (20 vs 10) 1, (20 vs 30) 0, (40 vs 10) 1, (40 vs 30) 1 -> 0.75; mean 0.875
+    assert p["value"] == 0.875 and p["against"] == "SAC" and p["tasks"] == 2
+    assert len(out["aggregates"]) == 3  # IQM of SAC (OFE) and SAC, one P: TD3 has no raw run
+
+    text = (tmp_path / "report.md").read_text()
+    assert "paper's Table 1 SAC" in text and "our SAC (no paper value)" in text
+    assert "| SAC (OFE) | 2 | 0.507 | [" in text and "n=4 runs |" in text
+    assert "| SAC (OFE) > SAC | 0.88 | [" in text
+
+    long = pd.read_csv(tmp_path / "evaluations_long.csv")
+    assert list(long.columns) == ["task", "method", "seed", "global_step", "return_mean"]
+    assert len(long) == 4 * 5 + 4 * 2 + 1
+    seed2 = long[(long["task"] == "Hopper-v4") & (long["method"] == "SAC (OFE)") & (long["seed"] == 2)]
+    assert seed2["return_mean"].tolist() == [0, 30, 10, 50, 40] and seed2["global_step"].iloc[-1] == 50_000
+    saved = pd.read_csv(tmp_path / "aggregates.csv")
+    assert set(saved["measure"]) == {"IQM", "P(OFE > raw)"}
+
+    profile = out["profile"]
+    sac = profile[profile["method"] == "SAC (OFE)"]
+    # at tau = 0 every run scores above it; above 2.0 (the best, normalised) none does
+    assert sac["fraction"].iloc[0] == 1.0 and sac.loc[sac["tau"] >= 2.0, "fraction"].eq(0).all()
+    # at tau = 0.5: Hopper 0 of 2, Swimmer 2 of 2 -> 0.5, each task weighted alike
+    assert sac.loc[(sac["tau"] - 0.5).abs().idxmin(), "fraction"] == 0.5
+    assert (tmp_path / "profile.png").stat().st_size > 5_000
+
+
+def test_report_command_refuses_a_missing_folder(tmp_path):
+    proc = report_cli(tmp_path / "nope")
+    assert proc.returncode != 0 and "no such folder" in proc.stderr and "Traceback" not in proc.stderr
