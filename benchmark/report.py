@@ -22,12 +22,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import paper  # noqa: E402
+import suites  # noqa: E402
 
 COLUMNS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
 LONG_COLUMNS = ["task", "method", "seed", "global_step", "return_mean"]
+# The OFENet every script builds by default: a run by hand differing from it (and from the paper's depth
+# for its task) is a variant, not the method of the paper's tables.
+OFE_DEFAULTS = (("ofe_units", 240), ("ofe_activation", "swish"), ("ofe_block", "densenet"))
 
 
 @dataclass
@@ -55,8 +60,10 @@ def describe(config: dict) -> tuple:
     if args.get("same_params"):
         return f"{algo} same-params", algo, ""
     ablation = [name.replace("_", "-") for name in ("no_aux", "no_bn", "freeze_ofe") if args.get(name)]
-    arch = [f"{k}={args[k]}" for k, default in (("ofe_layers", 6), ("ofe_units", 240), ("ofe_activation", "swish"),
-                                                 ("ofe_block", "densenet")) if args.get(k, default) != default]
+    # The paper's depth for the task is the paper's method (8 layers on HalfCheetah), whatever the script's default.
+    depth = suites.OFE_DEPTH.get(str(args.get("env_id", "")).split("-")[0], 6)
+    arch = [f"{k}={args[k]}" for k, default in (("ofe_layers", depth),) + OFE_DEFAULTS
+            if args.get(k, default) != default]
     suffix = " ".join(ablation + arch)
     return f"{algo} (OFE)" + (f" {suffix}" if suffix else ""), algo, "" if suffix else "ofe"
 
@@ -375,17 +382,30 @@ def pyplot():
     return plt
 
 
-def plot_curves(path: str, curves: pd.DataFrame):
-    """Step-score curves per task, mean over seeds with the std shaded (the paper's Figure 2)."""
+def method_colors(methods) -> dict:
+    """One colour per method for every panel and plot of a report: the suites' order first, then by name."""
+    known = [m.label for m in suites.METHODS.values()]
+    ordered = sorted(set(methods), key=lambda m: (known.index(m), "") if m in known else (len(known), m))
+    cmap = pyplot().get_cmap("tab10" if len(ordered) <= 10 else "tab20")
+    return {m: cmap(i % cmap.N) for i, m in enumerate(ordered)}
+
+
+def plot_curves(path: str, curves: pd.DataFrame) -> dict:
+    """Step-score curves per task, mean over seeds with the std shaded (the paper's Figure 2); returns each panel's
+    colour per method."""
     plt = pyplot()
+    colors = method_colors(curves["method"])
     envs = list(dict.fromkeys(curves["env_id"]))
     cols = min(3, len(envs))
     rows = -(-len(envs) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
+    drawn = {}
     for ax, env_id in zip(axes.flat, envs):
         for method, c in curves[curves["env_id"] == env_id].groupby("method", sort=False):
-            ax.plot(c["global_step"], c["mean"], label=method)
-            ax.fill_between(c["global_step"], c["mean"] - c["std"], c["mean"] + c["std"], alpha=0.2)
+            ax.plot(c["global_step"], c["mean"], label=method, color=colors[method])
+            ax.fill_between(c["global_step"], c["mean"] - c["std"], c["mean"] + c["std"], alpha=0.2,
+                            color=colors[method])
+        drawn[env_id] = {line.get_label(): line.get_color() for line in ax.get_lines()}
         ax.set_title(env_id)
         ax.set_xlabel("environment steps")
         ax.set_ylabel("step score")
@@ -394,13 +414,16 @@ def plot_curves(path: str, curves: pd.DataFrame):
         ax.axis("off")
     fig.tight_layout()
     save(fig, path)
+    return drawn
 
 
 def plot_bars(path: str, summary: pd.DataFrame, title: str):
     """Actual score per method with its std (the paper's Figures 4 and 5)."""
     plt = pyplot()
+    colors = method_colors(summary["method"])
     fig, ax = plt.subplots(figsize=(max(5, 1.1 * len(summary)), 3.8))
-    ax.bar(range(len(summary)), summary["actual_mean"], yerr=summary["actual_std"], capsize=3)
+    ax.bar(range(len(summary)), summary["actual_mean"], yerr=summary["actual_std"], capsize=3,
+           color=[colors[m] for m in summary["method"]])
     ax.set_xticks(range(len(summary)), [f"{m}\n{e}" for m, e in zip(summary["method"], summary["env_id"])], fontsize=8)
     ax.set_ylabel("actual score")
     ax.set_title(title, fontsize=10)
@@ -408,14 +431,14 @@ def plot_bars(path: str, summary: pd.DataFrame, title: str):
     save(fig, path)
 
 
-def plot_profile(path: str, profile: pd.DataFrame):
+def plot_profile(path: str, profile: pd.DataFrame, colors: dict):
     """Performance profile (Agarwal et al.'s Figure 5 style): the fraction of runs above each normalised score."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for method, p in profile.groupby("method", sort=False):
-        (line,) = ax.plot(p["tau"], p["fraction"], label=method)
+        ax.plot(p["tau"], p["fraction"], label=method, color=colors[method])
         if p["low"].notna().all():
-            ax.fill_between(p["tau"], p["low"], p["high"], alpha=0.2, color=line.get_color())
+            ax.fill_between(p["tau"], p["low"], p["high"], alpha=0.2, color=colors[method])
     ax.axvline(1.0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_xlabel("normalised score τ (1.0: the paper's raw method)")
     ax.set_ylabel("fraction of runs with score > τ")
@@ -467,7 +490,7 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     atomic_text(out("profile.csv"), profile.to_csv(index=False))
     plot_curves(out("curves.png"), curves)
     if len(profile):
-        plot_profile(out("profile.png"), profile)
+        plot_profile(out("profile.png"), profile, method_colors(summary["method"]))
     if bars:
         plot_bars(out("scores.png"), summary, title)
     print(f"report: {len(runs)} runs -> {out('report.md')}")
@@ -475,14 +498,25 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
             "normalisers": norm, "scores": scored, "profile": profile}
 
 
-if __name__ == "__main__":
-    import argparse
+@dataclass
+class Args:
+    results_dir: tyro.conf.Positional[str]
+    """a folder of runs (searched recursively for evaluations.csv)"""
+    window: int = 100_000
+    """steps of the actual score: each seed's mean step score over its last `window` steps"""
+    bars: bool = False
+    """also a bar chart of actual scores (scores.png)"""
+    title: str = ""
+    """the report's title (default: the folder's name)"""
 
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("results_dir", help="a folder of runs (searched recursively for evaluations.csv)")
-    parser.add_argument("--window", type=int, default=100_000, help="steps of the actual score (default 100000)")
-    parser.add_argument("--bars", action="store_true", help="also a bar chart of actual scores")
-    a = parser.parse_args()
-    if not os.path.isdir(a.results_dir):
-        raise SystemExit(f"report.py: error: no such folder: {a.results_dir}")
-    report(a.results_dir, a.window, a.bars)
+
+def main(args: Args) -> int:
+    if not os.path.isdir(args.results_dir):
+        raise SystemExit(f"report.py: error: no such folder: {args.results_dir}")
+    if args.window < 1:
+        raise SystemExit("report.py: error: --window must be positive")
+    return 0 if report(args.results_dir, args.window, args.bars, args.title)["runs"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args, description=__doc__.split("\n\n")[0], config=(tyro.conf.FlagCreatePairsOff,))))

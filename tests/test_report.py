@@ -1,5 +1,5 @@
-"""benchmark/report.py: its arithmetic on hand-made runs, its intervals' coverage, the aggregates across tasks and
-the long CSV."""
+"""benchmark/report.py: its arithmetic on hand-made runs, its intervals' coverage, the aggregates across tasks,
+the long CSV, the labels of runs made by hand, the plots' colours and its command line."""
 
 import json
 import math
@@ -180,6 +180,53 @@ def test_aggregates_long_csv_and_profile_on_hand_made_runs(tmp_path):
     assert (tmp_path / "profile.png").stat().st_size > 5_000
 
 
-def test_report_command_refuses_a_missing_folder(tmp_path):
-    proc = report_cli(tmp_path / "nope")
-    assert proc.returncode != 0 and "no such folder" in proc.stderr and "Traceback" not in proc.stderr
+def test_a_run_by_hand_with_the_papers_depth_is_the_papers_method(tmp_path):
+    assert report.describe({"command": ["sac_ofe.py"], "args": {"env_id": "HalfCheetah-v4", "ofe_layers": 8}}) == \
+        ("SAC (OFE)", "SAC", "ofe")
+    # the script's default depth is not the paper's on HalfCheetah: a variant, beside no paper value
+    assert report.describe({"command": ["sac_ofe.py"], "args": {"env_id": "HalfCheetah-v4", "ofe_layers": 6}}) == \
+        ("SAC (OFE) ofe_layers=6", "SAC", "")
+    assert report.describe({"command": ["td3_ofe.py"], "args": {"env_id": "Hopper-v4", "ofe_layers": 6}})[2] == "ofe"
+    assert report.describe({"command": ["sac_ofe.py"], "args": {"env_id": "Hopper-v4", "ofe_layers": 8}})[0] == \
+        "SAC (OFE) ofe_layers=8"
+    # the README's command, `python sac_ofe.py --env-id HalfCheetah-v4 --ofe-layers 8`, beside a --no-ofe run
+    for seed in (1, 2):
+        write_config(tmp_path / f"ofe{seed}", "sac_ofe.py", [100.0 * seed, 200.0 * seed], env_id="HalfCheetah-v4",
+                     seed=seed, ofe_layers=8, ofe_units=240, ofe_activation="swish", ofe_block="densenet")
+        write_config(tmp_path / f"raw{seed}", "sac_ofe.py", [50.0 * seed, 100.0 * seed], env_id="HalfCheetah-v4",
+                     seed=seed, no_ofe=True, ofe_layers=6)
+    out = report.report(str(tmp_path), window=100_000)
+    assert out["summary"].set_index("method").loc["SAC (OFE)", "paper_table1"] == 16964.1
+    ratio = pd.read_csv(tmp_path / "ratios.csv")
+    assert len(ratio) == 1 and ratio["actual_ratio"].iloc[0] == 2.0
+    assert ratio["paper_table1_ratio"].iloc[0] == pytest.approx(16964.1 / 14116.1)
+
+
+def test_each_method_keeps_its_colour_in_every_panel(tmp_path):
+    rows = [{"env_id": env, "method": m, "global_step": s, "mean": 1.0, "std": 0.1}
+            for env, methods in (("Ant-v4", ("SAC (OFE)", "SAC")), ("Hopper-v4", ("SAC",)),
+                                 ("Walker2d-v4", ("TD3", "SAC (OFE)"))) for m in methods for s in (1, 2)]
+    drawn = report.plot_curves(str(tmp_path / "curves.png"), pd.DataFrame(rows))
+    # by default the panel of SAC alone would draw it in the first colour, SAC (OFE)'s elsewhere
+    assert drawn["Hopper-v4"]["SAC"] == drawn["Ant-v4"]["SAC"]
+    assert drawn["Walker2d-v4"]["SAC (OFE)"] == drawn["Ant-v4"]["SAC (OFE)"]
+    assert len({drawn["Ant-v4"]["SAC (OFE)"], drawn["Ant-v4"]["SAC"], drawn["Walker2d-v4"]["TD3"]}) == 3
+
+
+def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path):
+    write_run(tmp_path / "runs" / "a", "Hopper-v4", "SAC", "SAC", "raw", 1, [1.0, 2.0])
+    write_run(tmp_path / "runs" / "b", "Hopper-v4", "SAC", "SAC", "raw", 2, [3.0, 4.0])
+    proc = report_cli(tmp_path / "runs", "--window", 10_000, "--title", "by hand")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "runs" / "report.md").read_text().startswith("# by hand")
+    for name in ("report.csv", "ratios.csv", "curves.csv", "scores.csv", "evaluations_long.csv", "aggregates.csv",
+                 "profile.csv", "curves.png", "profile.png"):
+        assert (tmp_path / "runs" / name).exists(), name
+    assert "Warning" not in proc.stderr
+    (tmp_path / "empty").mkdir()
+    for args, message in (((tmp_path / "nope",), "no such folder"), ((tmp_path / "empty",), "no readable runs"),
+                          ((tmp_path / "runs", "--window", 0), "--window must be positive"),
+                          ((tmp_path / "runs", "--windw", 5), "windw")):
+        proc = report_cli(*args)
+        assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr, (args, proc.stderr)
+    assert "--window" in report_cli("--help").stdout
