@@ -295,8 +295,8 @@ def performance_profile(scored: pd.DataFrame, points: int = 101, reps: int = 200
     scored = scored.dropna(subset=["normalised"])
     if scored.empty:
         return pd.DataFrame(columns=["method", "tau", "fraction", "low", "high"])
-    top = max(1.0, float(scored["normalised"].max()))
-    taus = np.linspace(min(0.0, float(scored["normalised"].min())), 1.05 * top, points)
+    top = float(scored["normalised"].max())  # the data's range: short runs' scores are a small fraction of 1.0
+    taus = np.linspace(min(0.0, float(scored["normalised"].min())), 1.05 * top if top > 0 else 1.0, points)
     frames = []
     for method, group in scored.groupby("method", sort=False):
         strata = [g["normalised"].to_numpy() for _, g in group.groupby("env_id")]
@@ -439,7 +439,8 @@ def plot_profile(path: str, profile: pd.DataFrame, colors: dict):
         ax.plot(p["tau"], p["fraction"], label=method, color=colors[method])
         if p["low"].notna().all():
             ax.fill_between(p["tau"], p["low"], p["high"], alpha=0.2, color=colors[method])
-    ax.axvline(1.0, color="grey", linewidth=0.8, linestyle=":")
+    if profile["tau"].max() >= 1.0:
+        ax.axvline(1.0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_xlabel("normalised score τ (1.0: the paper's raw method)")
     ax.set_ylabel("fraction of runs with score > τ")
     ax.set_ylim(-0.02, 1.02)
