@@ -5,17 +5,22 @@
     python benchmark/run.py --suite paper --dry-run            # Table 1: every command and its cost
     python benchmark/run.py --suite paper --envs Hopper-v4 --methods sac-ofe sac --seeds 1 2
     python benchmark/run.py --suite ablation --launcher ray --ray-address auto
+    python benchmark/run.py --suite quick -- --cuda             # flags after -- go to every run
 
-Each run is the command line a person would type, with its own --output-dir under --results-dir.
-Running a suite again skips the runs whose evaluations.csv reached their target and resumes the
-unfinished ones from their checkpoints, so a killed harness restarted with the same command goes
-on where it stopped, and a finished suite does no work.
+Each run is the command line a person would type, with its own --output-dir under --results-dir and
+an --exp-name of its method (sac_ofe, sac, ...). Running a suite again skips the runs whose
+evaluations.csv reached their target and resumes the unfinished ones from their checkpoints, so a
+killed harness restarted with the same command goes on where it stopped, and a finished suite does
+no work. A run that finishes removes its checkpoint.pt (--keep-checkpoints keeps them): the paper
+suite's would fill about 160 GiB.
 """
 
 import json
 import os
+import shlex
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from typing import Literal
 
@@ -42,13 +47,17 @@ class Args:
     results_dir: str | None = None
     """where the runs and the report go (default benchmark/results/<suite>)"""
     dry_run: bool = False
-    """print the plan (every command and the estimated CPU-hours) and run nothing"""
+    """print the plan (every command, shell-quoted, and the estimated CPU-hours and disk) and run nothing"""
+    keep_checkpoints: bool = False
+    """keep each finished run's checkpoint.pt (needed only to go on training it with --resume)"""
     workers: int = 0
     """runs side by side on this machine, one torch thread each (0: one per core)"""
     launcher: Literal["local", "ray"] = "local"
     """local processes, or tasks of a Ray cluster (pip install -e '.[ray]')"""
     ray_address: str | None = None
     """the Ray cluster to join (default: a new local Ray instance)"""
+    extra: tyro.conf.Suppress[tuple[str, ...]] = ()
+    """flags given after `--`, added to every run's command line"""
 
 
 def fail(message: str):
@@ -81,16 +90,41 @@ def plan(args: Args) -> list:
                 depth = suites.OFE_DEPTH.get(env_id.split("-")[0])
                 if method.ofe_depth and depth:
                     flags += ["--ofe-layers", str(depth)]
-                flags += list(suite.flags) + list(suite.script_flags.get(method.script, ()))
+                flags += list(suite.flags) + list(suite.script_flags.get(method.script, ())) + list(args.extra)
+                # exp_name per method, as CleanRL names its runs: sac_ofe and sac, not sac_ofe for both
                 command = [sys.executable, os.path.join(launch.ROOT, method.script), "--env-id", env_id,
-                           "--seed", str(seed),
+                           "--seed", str(seed), "--exp-name", key.replace("-", "_"),
                            "--total-timesteps", str(steps), "--checkpoint-frequency", str(suite.checkpoint_frequency),
                            "--threads", "1", *flags, "--output-dir", run_dir]
+                dims = env_dims(env_id, flags)
                 runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
                              "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
                              "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,
-                             "cost_s": steps / suites.estimated_sps(method)})
+                             "cost_s": steps / suites.estimated_sps(method),
+                             "checkpoint_bytes": suites.checkpoint_bytes(method.script, flags, steps, *dims)
+                             if dims and suite.checkpoint_frequency else 0 if dims else None})
     return runs
+
+
+_DIMS = {}
+
+
+def env_dims(env_id: str, flags: list):
+    """(observation size, action size) of the task with its --env-kwargs, for the disk estimate; None if it fails
+    to build (the run itself then reports why)."""
+    kwargs = next((flags[i + 1] for i in range(len(flags) - 1)[::-1] if flags[i] == "--env-kwargs"), "{}")
+    if (env_id, kwargs) not in _DIMS:
+        try:
+            import gymnasium as gym
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # v4 tasks' deprecation notes: the runs print their own
+                env = gym.make(env_id, **json.loads(kwargs))
+            _DIMS[env_id, kwargs] = (env.observation_space.shape[0], env.action_space.shape[0])
+            env.close()
+        except Exception:  # an unknown id, bad kwargs, a missing dependency: many failures, one answer
+            _DIMS[env_id, kwargs] = None
+    return _DIMS[env_id, kwargs]
 
 
 def status(run: dict) -> str:
@@ -106,15 +140,51 @@ def status(run: dict) -> str:
     return "resumable" if os.path.exists(os.path.join(run["run_dir"], "checkpoint.pt")) else "new"
 
 
+def final_command(run: dict, state: str) -> list:
+    """The command that runs: resumed from its checkpoint, else started again from nothing."""
+    command = list(run["command"])
+    if state == "resumable":  # a run begun before runs had a per-method exp_name resumes with the one it began with
+        try:
+            began = report.read_json(os.path.join(run["run_dir"], "config.json"))["args"]["exp_name"]
+            command[command.index("--exp-name") + 1] = began
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    return command + (["--resume"] if state == "resumable" else ["--overwrite"])
+
+
+def remove_checkpoint(run: dict):
+    """A finished run's checkpoint serves only to go on training it; it holds up to 3 GiB (SAC on Humanoid)."""
+    if status(run) == "finished":  # status() reads evaluations.csv, so the run stays finished without it
+        try:
+            os.remove(os.path.join(run["run_dir"], "checkpoint.pt"))
+        except FileNotFoundError:
+            pass
+
+
+def disk_text(runs: list, states: dict, workers: int, keep: bool) -> str:
+    """The plan's disk estimate: checkpoints dominate (replay buffers, at their largest once full)."""
+    sizes = [run["checkpoint_bytes"] for run in runs]
+    known = [b for b in sizes if b is not None]
+    resumed = sum(run["checkpoint_bytes"] or 0 for run in runs if states[run["key"]] == "resumable")
+    fresh = sorted((run["checkpoint_bytes"] or 0 for run in runs if states[run["key"]] == "new"), reverse=True)
+    peak = sum(known) if keep else resumed + sum(fresh[:workers])
+    text = (f"disk: at most {sum(known) / 2**30:.1f} GiB of checkpoints, all kept (--keep-checkpoints)" if keep else
+            f"disk: at most {peak / 2**30:.1f} GiB of checkpoints at once, each removed as its run finishes "
+            f"({sum(known) / 2**30:.1f} GiB with --keep-checkpoints)")
+    unknown = len(sizes) - len(known)
+    return text + (f"; {unknown} runs of unknown size" if unknown else "") + \
+        " (an estimate: each script's checkpoint with a full replay)"
+
+
 def atomic_json(path: str, obj):
     report.atomic_text(path, json.dumps(obj, indent=2))
 
 
 def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, workers: int) -> dict:
     """Run what is left to run, write summary.json; returns the failures by run key."""
-    for run in todo:  # resume from a checkpoint, else start again from nothing
+    for run in todo:
         os.makedirs(run["run_dir"], exist_ok=True)
-        run["command"] = run["command"] + (["--resume"] if states[run["key"]] == "resumable" else ["--overwrite"])
+        run["command"] = final_command(run, states[run["key"]])
         atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
             "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")} | {"suite": args.suite})
 
@@ -130,6 +200,8 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         else:
             counts["running"] -= 1
             counts["done" if code == 0 else "failed"] += 1
+            if code == 0 and not args.keep_checkpoints:
+                remove_checkpoint(run)
             cost_done += run["cost_s"]
             word = "done" if code == 0 else f"FAILED ({code})"
         elapsed = time.time() - t0
@@ -158,10 +230,12 @@ def main(args: Args) -> int:
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or os.cpu_count() or 1
     print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo)} finished already, {len(todo)} to run "
-          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers)", flush=True)
-    if args.dry_run:
+          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers); "
+          f"{disk_text(todo, states, workers, args.keep_checkpoints)}", flush=True)
+    if args.dry_run:  # what will run, quoted to paste into a shell
         for run in runs:
-            print(f"[{states[run['key']]}] {' '.join(run['command'][1:])}")
+            state = states[run["key"]]
+            print(f"[{state}] {shlex.join(run['command'] if state == 'finished' else final_command(run, state))}")
         return 0
     failures = launch_and_summarize(args, runs, todo, states, workers) if todo else {}
     report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),
@@ -175,5 +249,14 @@ def main(args: Args) -> int:
     return 0
 
 
+def parse(argv: list) -> Args:
+    """The harness's flags, and the flags after `--` for every run (as CleanRL's benchmark.py forwards them)."""
+    split = argv.index("--") if "--" in argv else len(argv)
+    args = tyro.cli(Args, args=argv[:split], config=(tyro.conf.FlagCreatePairsOff,),
+                    description=__doc__.split("\n\n")[0] + " Flags after `--` are added to every run's command.")
+    args.extra = tuple(argv[split + 1:])
+    return args
+
+
 if __name__ == "__main__":
-    sys.exit(main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,))))
+    sys.exit(main(parse(sys.argv[1:])))

@@ -96,3 +96,21 @@ EST_SPS_RAW = {"sac_ofe.py": 95, "td3_ofe.py": 70, "ppo_ofe.py": 1500}
 def estimated_sps(method: Method) -> float:
     raw = "--no-ofe" in method.flags or "--same-params" in method.flags
     return (EST_SPS_RAW if raw else EST_SPS).get(method.script, 30)
+
+
+def flag_value(flags, flag: str, default: int) -> int:
+    """The last value given to a flag (the scripts' parser keeps the last), or the default."""
+    flags = list(flags)
+    at = [i for i, f in enumerate(flags[:-1]) if f == flag]
+    return int(flags[at[-1] + 1]) if at else default
+
+
+def checkpoint_bytes(script: str, flags, steps: int, obs_dim: int, act_dim: int) -> int:
+    """A run's checkpoint once its replay is full, as the script's own checkpoint_bytes() estimates it (a test
+    compares the two): 4 bytes per stored float of each transition, plus 64 MiB for networks and optimisers."""
+    if script == "ppo_ofe.py":  # only the OFENet's replay of transitions is stored
+        stored = not any(f in flags for f in ("--no-ofe", "--same-params", "--no-aux"))
+        rows = min(flag_value(flags, "--ofe-buffer-size", 1_000_000), steps) if stored else 0
+    else:
+        rows = min(flag_value(flags, "--buffer-size", 1_000_000), steps)
+    return rows * (2 * obs_dim + act_dim + 2) * 4 + 64 * 2**20

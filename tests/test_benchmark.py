@@ -1,16 +1,20 @@
 """benchmark/: the smoke suite end to end (local and Ray), resume, failures, the plan (tests/test_report.py: the
 report)."""
 
+import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
 import time
 
 import pandas as pd
-from conftest import ROOT, read_csv, read_json
+import tyro
+from conftest import ROOT, load_script, read_csv, read_json
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
+import run as harness_module  # noqa: E402
 import suites  # noqa: E402
 
 
@@ -23,16 +27,26 @@ def harness(*args, check=True, timeout=900):
     return proc
 
 
-def check_smoke_results(results, methods=suites.SUITES["smoke"].methods):
+def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=False):
     plan = [(m, s) for m in methods for s in (1, 2)]
     for method, seed in plan:
-        rows = read_csv(results / "Hopper-v4" / method / f"seed{seed}" / "evaluations.csv")
+        run_dir = results / "Hopper-v4" / method / f"seed{seed}"
+        rows = read_csv(run_dir / "evaluations.csv")
         assert [int(r["global_step"]) for r in rows] == [200, 400, 600], (method, seed)
+        assert read_json(run_dir / "config.json")["args"]["exp_name"] == method.replace("-", "_")
+        if not kept:  # a finished run keeps no checkpoint
+            assert not (run_dir / "checkpoint.pt").exists(), (method, seed)
+    if kept:  # SAC (OFE) checkpoints every 300 steps, so it has one to keep
+        assert (results / "Hopper-v4" / "sac-ofe" / "seed1" / "checkpoint.pt").exists()
     summary = pd.read_csv(results / "report.csv")
     assert len(summary) == len(methods) and set(summary["seeds"]) == {2}
     label = suites.METHODS[methods[0]].label
     assert f"| Hopper-v4 | {label} | 2 | 600 |" in (results / "report.md").read_text()
     assert (results / "curves.png").stat().st_size > 10_000
+    long = pd.read_csv(results / "evaluations_long.csv")
+    assert len(long) == 3 * len(plan) and set(long["method"]) == {suites.METHODS[m].label for m in methods}
+    iqm = pd.read_csv(results / "aggregates.csv").query("measure == 'IQM'")
+    assert set(iqm["method"]) == set(long["method"]) and (results / "profile.png").exists()
 
 
 def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
@@ -41,6 +55,7 @@ def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
     assert "12 to run" in proc.stdout and "ETA" in proc.stdout
     check_smoke_results(results)
     assert read_json(results / "summary.json")["failed"] == 0
+    # their checkpoints removed, the finished runs still count as finished
     again = harness("--suite", "smoke", "--results-dir", results)
     assert "12 finished already, 0 to run" in again.stdout and "start:" not in again.stdout
 
@@ -48,9 +63,10 @@ def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
 def test_smoke_suite_through_a_local_ray_instance(tmp_path):
     # Two of the smoke suite's methods (an off-policy and the on-policy script): the local test above runs them all.
     results, methods = tmp_path / "smoke", ("sac-ofe", "ppo-ofe")
-    proc = harness("--suite", "smoke", "--methods", *methods, "--results-dir", results, "--launcher", "ray")
+    proc = harness("--suite", "smoke", "--methods", *methods, "--results-dir", results, "--launcher", "ray",
+                   "--keep-checkpoints")
     assert "4 to run" in proc.stdout and "submitted" in proc.stdout
-    check_smoke_results(results, methods)
+    check_smoke_results(results, methods, kept=True)
 
 
 def test_a_killed_harness_resumes_the_suite(tmp_path):
@@ -71,6 +87,7 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
     assert steps == [200, 400, 600, 800, 1000, 1200, 1400, 1500]
+    assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 
 
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
@@ -84,17 +101,84 @@ def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     assert list(failures) == ["Hoper-v4/sac/seed1"] and "Hoper" in failures["Hoper-v4/sac/seed1"]["log_tail"]
 
 
-def test_dry_run_prints_every_command_and_the_cost(tmp_path):
+def planned(stdout):
+    """The dry run's commands, each split as a POSIX shell splits the line pasted."""
+    return [shlex.split(line.split("] ", 1)[1]) for line in stdout.splitlines() if line.startswith("[")]
+
+
+def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path):
     proc = harness("--suite", "paper", "--dry-run", "--results-dir", tmp_path)
-    assert "200 runs" in proc.stdout and "CPU-hours" in proc.stdout
+    assert "200 runs" in proc.stdout and "CPU-hours" in proc.stdout and "GiB with --keep-checkpoints" in proc.stdout
     lines = [line for line in proc.stdout.splitlines() if line.startswith("[new]")]
     assert len(lines) == 200
-    ant = [line for line in lines if "Ant-v4" in line and "sac_ofe.py" in line and "--no-ofe" not in line]
-    assert ant and all('{"use_contact_forces": true}' in line and "--ofe-layers 6" in line for line in ant)
-    assert all("--ofe-layers 8" in line for line in lines if "Humanoid" in line and "ppo_ofe.py" in line
-               and "--no-ofe" not in line)
+    commands = planned(proc.stdout)
+    assert all(c[0] == sys.executable and c[-1] == "--overwrite" for c in commands)
+    ant = [c for c in commands if "Ant-v4" in c and c[1].endswith("sac_ofe.py") and "--no-ofe" not in c]
+    assert ant and all(c[c.index("--env-kwargs") + 1] == '{"use_contact_forces": true}' and
+                       c[c.index("--ofe-layers") + 1] == "6" for c in ant)
+    assert all(c[c.index("--ofe-layers") + 1] == "8" for c in commands if "Humanoid-v4" in c
+               and c[1].endswith("ppo_ofe.py") and "--no-ofe" not in c)
+    # pasted into bash, the line gives the same words: the JSON stays one argument
+    line = next(line for line in lines if "Ant-v4" in line).split("] ", 1)[1]
+    words = subprocess.run(["bash", "-c", f"printf '%s\\n' {line}"], capture_output=True, text=True).stdout
+    assert '{"use_contact_forces": true}' in words.splitlines()
+    # one exp_name per method, as CleanRL names its runs
+    names = {(c[1].rsplit("/", 1)[1], "--no-ofe" in c): c[c.index("--exp-name") + 1] for c in commands
+             if "--ml-size" not in c}
+    assert names == {("sac_ofe.py", False): "sac_ofe", ("sac_ofe.py", True): "sac", ("td3_ofe.py", False): "td3_ofe",
+                     ("td3_ofe.py", True): "td3", ("ppo_ofe.py", False): "ppo_ofe", ("ppo_ofe.py", True): "ppo"}
     bad = harness("--suite", "paper", "--methods", "sac-oof", "--dry-run", check=False)
     assert bad.returncode != 0 and "unknown method 'sac-oof'" in bad.stderr and "Traceback" not in bad.stderr
+    bad = harness("--suite", "papr", "--dry-run", check=False)
+    assert bad.returncode != 0 and "papr" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_dry_run_forwards_the_flags_after_the_double_dash_and_estimates_the_disk(tmp_path):
+    base = ("--suite", "paper", "--envs", "Humanoid-v4", "--methods", "sac", "td3", "--seeds", 1, "--workers", 1,
+            "--dry-run", "--results-dir", tmp_path)
+    # SAC and TD3 on Humanoid (376-d observation, 17-d action), 1M transitions: each
+    # 1e6 x (2 x 376 + 17 + 2) x 4 bytes + 64 MiB = 2.94 GiB; one worker holds one at a time
+    proc = harness(*base)
+    assert "at most 2.9 GiB of checkpoints at once" in proc.stdout
+    assert "(5.9 GiB with --keep-checkpoints)" in proc.stdout
+    assert "at most 5.9 GiB of checkpoints, all kept" in harness(*base, "--keep-checkpoints").stdout
+    proc = harness(*base, "--", "--cuda", "--buffer-size", 100_000)
+    commands = planned(proc.stdout)
+    assert len(commands) == 2 and all(c[-6:-3] == ["--cuda", "--buffer-size", "100000"] for c in commands)
+    assert "at most 0.3 GiB" in proc.stdout and "(0.7 GiB with" in proc.stdout  # 1e5 transitions: 0.29 + 0.06 GiB
+
+
+def test_the_plans_checkpoint_sizes_are_the_scripts_own():
+    for script, flags in (("sac_ofe.py", []), ("sac_ofe.py", ["--buffer-size", "5000"]), ("td3_ofe.py", ["--no-ofe"]),
+                          ("ml_sac.py", ["--ml-size", "third"]), ("ppo_ofe.py", []), ("ppo_ofe.py", ["--no-ofe"]),
+                          ("ppo_ofe.py", ["--ofe-buffer-size", "7000"])):
+        module = load_script(script)
+        args = tyro.cli(module.Args, args=["--total-timesteps", "20000", *flags],
+                        config=(tyro.conf.FlagCreatePairsOff,))
+        assert suites.checkpoint_bytes(script, flags, 20_000, 17, 6) == module.checkpoint_bytes(args, 17, 6), script
+
+
+def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_resumes_with_its_name(tmp_path):
+    run = {"run_dir": str(tmp_path), "steps": 600}
+    (tmp_path / "evaluations.csv").write_text("global_step,return_mean\n200,1.0\n400,2.0\n")
+    (tmp_path / "checkpoint.pt").write_bytes(b"x")
+    assert harness_module.status(run) == "resumable"
+    harness_module.remove_checkpoint(run)  # not finished: its checkpoint is kept to resume from
+    assert (tmp_path / "checkpoint.pt").exists()
+    with open(tmp_path / "evaluations.csv", "a") as f:
+        f.write("600,3.0\n")
+    harness_module.remove_checkpoint(run)
+    assert not (tmp_path / "checkpoint.pt").exists() and harness_module.status(run) == "finished"
+    # a run begun by the harness of before (exp_name sac_ofe for SAC too) resumes under that name, as --resume needs
+    old = tmp_path / "suite" / "Hopper-v4" / "sac" / "seed1"
+    old.mkdir(parents=True)
+    (old / "checkpoint.pt").write_bytes(b"x")
+    (old / "config.json").write_text(json.dumps({"args": {"exp_name": "sac_ofe"}}))
+    proc = harness("--suite", "quick", "--envs", "Hopper-v4", "--seeds", 1, "--dry-run", "--results-dir",
+                   tmp_path / "suite")
+    commands = {c[c.index("--output-dir") + 1].split("/")[-2]: c for c in planned(proc.stdout)}
+    assert commands["sac"][commands["sac"].index("--exp-name") + 1] == "sac_ofe" and commands["sac"][-1] == "--resume"
+    assert commands["sac-ofe"][-1] == "--overwrite"
 
 
 def test_throughput_quick_mode_times_every_script(tmp_path):
