@@ -1,4 +1,4 @@
-"""The OFENet block appears in several scripts by design; every copy must be the same text."""
+"""The OFENet block appears in several scripts and in the ofenet package by design; every copy must be the same text."""
 
 import glob
 import os
@@ -6,8 +6,8 @@ import os
 from conftest import ROOT
 
 START, END = "# ======== OFENet: shared by every script", "# ======== end of the shared OFENet block"
-# The scripts that must carry the block: the test fails if one loses it.
-EXPECTED = {"sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "arch_search.py"}
+# The files that must carry the block: the test fails if one loses it.
+EXPECTED = {"sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "arch_search.py", "ofenet/network.py"}
 
 
 def block(path):
@@ -18,7 +18,8 @@ def block(path):
 
 
 def test_every_copy_of_the_ofenet_block_is_identical():
-    blocks = {os.path.basename(p): block(p) for p in glob.glob(os.path.join(ROOT, "*.py"))}
+    paths = glob.glob(os.path.join(ROOT, "*.py")) + glob.glob(os.path.join(ROOT, "ofenet", "*.py"))
+    blocks = {os.path.relpath(p, ROOT): block(p) for p in paths}
     blocks = {k: v for k, v in blocks.items() if v is not None}
     assert EXPECTED <= set(blocks), f"missing the OFENet block: {EXPECTED - set(blocks)}"
     reference = blocks["sac_ofe.py"]
