@@ -1,0 +1,209 @@
+"""ofenet.sb3: OFESAC and OFETD3 through Stable-Baselines3's own API, with sac_ofe.py's semantics."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from conftest import load_script, read_csv
+
+pytest.importorskip("stable_baselines3")
+from stable_baselines3 import SAC, TD3  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.logger import configure  # noqa: E402
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
+from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
+from stable_baselines3.common.torch_layers import FlattenExtractor  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+
+import ofenet  # noqa: E402
+from ofenet.sb3 import OFESAC, OFETD3  # noqa: E402
+
+CLASSES = {"OFESAC": (OFESAC, SAC), "OFETD3": (OFETD3, TD3)}
+TINY = dict(learning_starts=100, ofe_pretrain_steps=20, batch_size=64, ofe_batch_size=64, seed=1)
+
+
+def make(name, env, **kwargs):
+    cls = CLASSES[name][0]
+    if cls is OFETD3:  # TD3 explores with the noise its user passes
+        act_dim = env.action_space.shape[0]
+        kwargs.setdefault("action_noise", NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)))
+    return cls("MlpPolicy", env, **kwargs)
+
+
+def ofenet_state(model):
+    return {k: v.clone() for k, v in model.policy.ofenet.state_dict().items()}
+
+
+def same_state(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def batch_norm_updates(model):
+    """How many training-mode passes each BatchNorm of the OFENet has seen (one per auxiliary update)."""
+    return {int(m.num_batches_tracked) for m in model.policy.ofenet.modules() if isinstance(m, torch.nn.BatchNorm1d)}
+
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_sizes_wiring_and_optimisers(name):
+    model = make(name, gym.make("Hopper-v4"), **TINY)
+    policy, ofe = model.policy, model.policy.ofenet
+    # Hopper (obs 11, act 3), 6 layers of 40: z_o 251-d, z_oa 251 + 3 + 240 = 494-d; f_pred predicts all 11 entries
+    assert (ofe.dim_z_o, ofe.dim_z_oa, ofe.f_pred.out_features) == (251, 494, 11)
+    assert [layer.fc.out_features for layer in ofe.phi_o] == [40] * 6
+    first_actor_layer = policy.actor.latent_pi[0] if name == "OFESAC" else policy.actor.mu[0]
+    assert first_actor_layer.in_features == 251
+    critics = [policy.critic, policy.critic_target]
+    assert all(q[0].in_features == 494 for c in critics for q in c.q_networks)
+
+    # One OFENet, owned by the policy, read by every network (the targets read the current one)
+    actors = [policy.actor] + ([policy.actor_target] if name == "OFETD3" else [])
+    assert all(net.features_extractor.ofenet is ofe for net in actors + critics)
+    ofe_keys = [k for k in policy.state_dict() if k.startswith("ofenet.")]
+    assert len(ofe_keys) == len(ofe.state_dict())
+    assert not any("ofenet" in k or "phi_o" in k for net in actors + critics for k in net.state_dict())
+
+    # The RL optimisers hold none of its parameters; its own Adam holds exactly them
+    ofe_ids = {id(p) for p in ofe.parameters()}
+    rl_opts = [policy.actor.optimizer, policy.critic.optimizer]
+    rl_opts += [model.ent_coef_optimizer] if name == "OFESAC" else []
+    held = lambda opt: {id(p) for g in opt.param_groups for p in g["params"]}
+    assert all(not held(opt) & ofe_ids for opt in rl_opts)
+    assert held(model.ofe_optimizer) == ofe_ids and all(held(opt) for opt in rl_opts)
+
+    # Changing the OFENet changes what the target networks compute
+    obs, act = torch.randn(5, 11), torch.rand(5, 3) * 2 - 1
+    with torch.no_grad():
+        before = [policy.critic_target(obs, act)[0].clone()] + [a(obs).clone() for a in actors[1:]]
+        ofe.phi_o[0].fc.weight.add_(0.5)
+        after = [policy.critic_target(obs, act)[0]] + [a(obs) for a in actors[1:]]
+    assert all(not torch.allclose(b, a) for b, a in zip(before, after))
+
+
+def test_the_prediction_target_drops_the_contact_forces_as_the_scripts_do():
+    script = load_script("sac_ofe.py")
+    cases = [("Hopper-v4", {}, 11), ("Ant-v4", {}, 27), ("Ant-v4", {"use_contact_forces": True}, 27),
+             ("Ant-v5", {}, 27), ("Humanoid-v4", {}, 292), ("Humanoid-v5", {}, 270)]
+    for env_id, kwargs, expected in cases:
+        env = gym.make(env_id, **kwargs)
+        vec_env = DummyVecEnv([lambda env_id=env_id, kwargs=kwargs: Monitor(gym.make(env_id, **kwargs))])
+        got = (script.default_target_dim(env), ofenet.default_target_dim(env), ofenet.default_target_dim(vec_env))
+        assert got == (expected,) * 3, (env_id, kwargs, got)
+    model = OFESAC("MlpPolicy", gym.make("Ant-v4", use_contact_forces=True), **TINY)
+    assert model.policy.ofenet.f_pred.out_features == 27 and model.observation_space.shape == (111,)
+
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_an_rl_update_leaves_the_ofenet_untouched(name):
+    model = make(name, gym.make("Hopper-v4"), **{**TINY, "learning_starts": 200})
+    model.learn(200)  # random-phase transitions only: no update yet
+    assert not model.ofe_pretrained and model._n_updates == 0
+    ofe, state = model.policy.ofenet, ofenet_state(model)
+    actor, critic = [torch.cat([p.detach().flatten() for p in m.parameters()]) for m in (model.actor, model.critic)]
+
+    CLASSES[name][1].train(model, gradient_steps=2, batch_size=64)  # SB3's own RL update, without the auxiliary one
+    assert same_state(ofenet_state(model), state), "the RL update changed the OFENet's weights or statistics"
+    assert all(p.grad is None for p in ofe.parameters()), "the RL losses computed gradients for the OFENet's weights"
+    # ...while it did train the agent, the actor through dQ/da by way of phi_oa
+    assert not torch.equal(actor, torch.cat([p.detach().flatten() for p in model.actor.parameters()]))
+    assert not torch.equal(critic, torch.cat([p.detach().flatten() for p in model.critic.parameters()]))
+
+    model.policy.set_training_mode(True)
+    assert model.policy.actor.training and not ofe.training
+    model.policy.train()
+    assert not ofe.training
+
+    model.train(gradient_steps=1, batch_size=64)  # OFESAC's: pre-training, then one auxiliary update, then SB3's
+    assert model.ofe_pretrained and batch_norm_updates(model) == {TINY["ofe_pretrain_steps"] + 1}
+    assert not same_state(ofenet_state(model), state) and not ofe.training
+    assert all(not p.requires_grad for p in ofe.parameters())
+
+
+def test_the_aux_loss_falls_on_real_transitions(random_transitions):
+    obs, act, next_obs = (x[-2000:] for x in random_transitions)  # held out: another seed than the model's env
+    model = OFESAC("MlpPolicy", gym.make("HalfCheetah-v4"), learning_starts=2000, ofe_pretrain_steps=300,
+                   ofe_kwargs=dict(num_layers=8), seed=1)
+    model.learn(2000)  # the random phase: 2,000 transitions, no update yet
+    ofe = model.policy.ofenet
+    with torch.no_grad():
+        before = ofe.aux_loss(obs, act, next_obs).item()
+    model.learn(1, reset_num_timesteps=False)  # the policy's first action: pre-training comes first
+    with torch.no_grad():
+        after = ofe.aux_loss(obs, act, next_obs).item()
+    info = model.ofe_pretrain_info
+    assert info["updates"] == 300 and info["transitions"] == 2000
+    target_var = next_obs.var(0).mean().item()  # 14.9 on these transitions
+    print(f"held-out aux loss {before:.3g} -> {after:.3g} (target variance {target_var:.3g})")
+    assert after < 0.3 * before and after < 0.5 * target_var, (before, after, target_var)  # 23.2 -> 4.3 here
+
+
+@pytest.fixture(scope="module", params=[("OFESAC", {}), ("OFESAC", dict(train_freq=2, gradient_steps=2)),
+                                        ("OFETD3", {})], ids=["OFESAC", "OFESAC-2-steps", "OFETD3"])
+def trained(request, tmp_path_factory):
+    """A few hundred steps on Hopper-v4: random phase, pre-training, learning; logged to a CSV file."""
+    name, kwargs = request.param
+    log_dir = tmp_path_factory.mktemp("log")
+    model = make(name, gym.make("Hopper-v4"), **TINY, **kwargs)
+    model.set_logger(configure(str(log_dir), ["csv"]))
+    model.learn(300, log_interval=1)
+    return name, model, log_dir
+
+
+def test_a_few_hundred_steps_on_hopper_through_sb3s_api(trained):
+    name, model, log_dir = trained
+    assert model.num_timesteps == 300 and model._n_updates == 200 and model.ofe_pretrained
+    assert model.ofe_pretrain_info["transitions"] == 100
+    # one auxiliary update per gradient step, after the pre-training's
+    assert batch_norm_updates(model) == {TINY["ofe_pretrain_steps"] + 200}
+    rows = read_csv(log_dir / "progress.csv")
+    aux = [float(r["train/aux_loss"]) for r in rows if r.get("train/aux_loss")]
+    assert aux and all(math.isfinite(v) for v in aux)
+    assert any(r.get("train/pretrain_aux_loss") for r in rows)
+    mean, _ = evaluate_policy(model, Monitor(gym.make("Hopper-v4")), n_eval_episodes=2)
+    assert math.isfinite(mean)
+
+
+def test_save_and_load_give_identical_actions(trained, tmp_path):
+    name, model, _ = trained
+    cls = CLASSES[name][0]
+    model.save(tmp_path / "model")
+    obs = np.stack([gym.make("Hopper-v4").reset(seed=s)[0] for s in range(8)])
+    actions = model.predict(obs, deterministic=True)[0]
+    for env in (gym.make("Hopper-v4"), None):
+        loaded = cls.load(tmp_path / "model", env=env)
+        assert np.array_equal(loaded.predict(obs, deterministic=True)[0], actions)
+        assert same_state(loaded.policy.state_dict(), model.policy.state_dict())
+        opt, opt_loaded = model.ofe_optimizer.state_dict(), loaded.ofe_optimizer.state_dict()
+        assert all(torch.equal(opt["state"][i]["exp_avg"], opt_loaded["state"][i]["exp_avg"]) for i in opt["state"])
+        assert loaded.ofe_pretrained and not loaded.policy.ofenet.training
+        assert all(not p.requires_grad for p in loaded.policy.ofenet.parameters())
+    # learning goes on without a second pre-training: one auxiliary update per gradient step
+    loaded.set_env(gym.make("Hopper-v4"))
+    loaded.learn(20, reset_num_timesteps=False)
+    assert batch_norm_updates(loaded) == {TINY["ofe_pretrain_steps"] + 220}
+
+
+BAD = [
+    (dict(ofe_kwargs=dict(num_layer=6)), r"unknown ofe_kwargs \['num_layer'\]"),
+    (dict(ofe_kwargs=dict(num_layers=7)), r"total_units \(240\) must be divisible by num_layers \(7\)"),
+    (dict(ofe_kwargs=dict(activation="gelu")), r"activation must be one of"),
+    (dict(ofe_kwargs=dict(target_dim=12)), r"target_dim \(12\) must lie in \[0, obs_dim=11\]"),
+    (dict(ofe_kwargs=dict(target_dim=0)), r"target_dim must be at least 1"),
+    (dict(env="CartPole-v1"), r"continuous actions \(a Box action space\), not Discrete\(2\)"),
+    (dict(ofe_batch_size=1), r"ofe_batch_size must be an int >= 2"),
+    (dict(n_steps=3), r"n_steps must be 1"),
+    (dict(policy_kwargs=dict(features_extractor_class=FlattenExtractor)), r"pass ofe_kwargs to OFE(SAC|TD3) itself"),
+    (dict(policy="CnnPolicy"), r"policy must be 'MlpPolicy'"),
+]
+
+
+@pytest.mark.parametrize("name", CLASSES)
+@pytest.mark.parametrize("kwargs, message", BAD, ids=[m.split("\\")[0][:30] for _, m in BAD])
+def test_bad_settings_give_one_clear_error(name, kwargs, message):
+    kwargs = {"env": "Hopper-v4", "policy": "MlpPolicy", **kwargs}
+    with pytest.raises(ValueError, match=message) as e:
+        CLASSES[name][0](kwargs.pop("policy"), kwargs.pop("env"), **kwargs)
+    # one error: no chained traceback above it
+    assert str(e.value).startswith(f"{name}: ") and e.value.__cause__ is None
+    assert e.value.__context__ is None or e.value.__suppress_context__
