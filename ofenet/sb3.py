@@ -180,8 +180,13 @@ class OFEAlgorithmMixin:
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        # Its own Adam (paper sec. 4): the RL optimisers do not hold its parameters
-        self.ofe_optimizer = th.optim.Adam(self.policy.ofenet.parameters(), lr=self.ofe_lr)
+        # Its own Adam (paper sec. 4): the RL optimisers do not hold its parameters. Fused (one kernel for all its
+        # tensors, as in the scripts: a fifth faster on a CPU here) where the device and torch have it.
+        params = list(self.policy.ofenet.parameters())
+        try:
+            self.ofe_optimizer = th.optim.Adam(params, lr=self.ofe_lr, fused=True)
+        except RuntimeError:
+            self.ofe_optimizer = th.optim.Adam(params, lr=self.ofe_lr)
 
     def aux_update(self) -> th.Tensor:
         """One step on the auxiliary loss, on a minibatch of its own; returns the loss (a tensor)."""
