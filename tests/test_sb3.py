@@ -1,12 +1,15 @@
 """ofenet.sb3: OFESAC and OFETD3 through Stable-Baselines3's own API, with sac_ofe.py's semantics."""
 
 import math
+import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import load_script, read_csv
+from conftest import ROOT, load_script, read_csv, read_json
 
 pytest.importorskip("stable_baselines3")
 from stable_baselines3 import SAC, TD3  # noqa: E402
@@ -90,8 +93,10 @@ def test_the_prediction_target_drops_the_contact_forces_as_the_scripts_do():
         vec_env = DummyVecEnv([lambda env_id=env_id, kwargs=kwargs: Monitor(gym.make(env_id, **kwargs))])
         got = (script.default_target_dim(env), ofenet.default_target_dim(env), ofenet.default_target_dim(vec_env))
         assert got == (expected,) * 3, (env_id, kwargs, got)
-    model = OFESAC("MlpPolicy", gym.make("Ant-v4", use_contact_forces=True), **TINY)
+    policy_kwargs = dict(net_arch=[64, 64])
+    model = OFESAC("MlpPolicy", gym.make("Ant-v4", use_contact_forces=True), policy_kwargs=policy_kwargs, **TINY)
     assert model.policy.ofenet.f_pred.out_features == 27 and model.observation_space.shape == (111,)
+    assert model.policy.actor.latent_pi[0].out_features == 64 and policy_kwargs == dict(net_arch=[64, 64])
 
 
 @pytest.mark.parametrize("name", CLASSES)
@@ -207,3 +212,25 @@ def test_bad_settings_give_one_clear_error(name, kwargs, message):
     # one error: no chained traceback above it
     assert str(e.value).startswith(f"{name}: ") and e.value.__cause__ is None
     assert e.value.__context__ is None or e.value.__suppress_context__
+
+
+def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
+    import test_style
+
+    test_style.test_every_args_field_has_a_docstring("benchmark/sb3_check.py")
+    args = ["--env-id", "Hopper-v4", "--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps",
+            "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2",
+            "--output", str(tmp_path)]
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600,
+                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = {r["algo"]: r for r in read_json(tmp_path / "sb3_check.json")["results"]}
+    assert set(results) == {"OFESAC", "SAC"} and all(r["updates"] == 200 for r in results.values())
+    assert results["OFESAC"]["pretrain"]["updates"] == 20 and results["SAC"]["pretrain_seconds"] is None
+    assert all(r["sps_learning"] > 0 and math.isfinite(r["final_return"]) for r in results.values())
+    rows = read_csv(tmp_path / "sb3_check.csv")
+    assert [(r["algo"], int(r["global_step"])) for r in rows] == [(a, s) for a in ("OFESAC", "SAC") for s in (150, 300)]
+    table = (tmp_path / "sb3_check.md").read_text()
+    assert "| OFESAC |" in table and "| SAC |" in table
+    assert table.split("\n\n", 1)[1] in proc.stdout  # the table it printed
