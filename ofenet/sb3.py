@@ -258,8 +258,10 @@ class OFESAC(OFEAlgorithmMixin, SAC):
 
 
 class OFETD3(OFEAlgorithmMixin, TD3):
-    """SB3's TD3 on OFENet features (td3_ofe.py's semantics). Arguments as OFESAC's; every other one is TD3's (as
-    with TD3, pass an action_noise, e.g. NormalActionNoise(0, 0.1), to explore)."""
+    """SB3's TD3 on OFENet features (td3_ofe.py's semantics). Arguments as OFESAC's; every other one is TD3's.
+    As with TD3, pass an action_noise to explore; the paper's:
+    NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)).
+    """
 
     policy_aliases = {"MlpPolicy": OFETD3Policy}
     ofe_policy = OFETD3Policy
