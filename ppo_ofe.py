@@ -40,7 +40,8 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """name of the experiment, used in the default output directory"""
     torch_deterministic: bool = True
-    """use PyTorch's deterministic algorithms (same seed, same results on CPU)"""
+    """--no-torch-deterministic lets PyTorch pick non-deterministic algorithms (by default it uses deterministic
+    ones: the same seed gives the same results on CPU)"""
     cuda: bool = False
     """train on CUDA when it is available"""
     compile: bool = False

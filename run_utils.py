@@ -95,6 +95,12 @@ def make_env(env_id: str, env_kwargs: dict, render: bool = False) -> gym.Env:
         fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
     if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
         fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
+    renderer = getattr(env.unwrapped, "mujoco_renderer", None)
+    if render and renderer is not None:  # the task's own tracking camera, where it has one: the agent stays in view
+        import mujoco
+
+        track = mujoco.mj_name2id(env.unwrapped.model, mujoco.mjtObj.mjOBJ_CAMERA, "track")
+        renderer.camera_id = track if track >= 0 else renderer.camera_id
     return gym.wrappers.RecordEpisodeStatistics(env)
 
 
@@ -360,7 +366,7 @@ RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
 CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
 # Arguments that may change when a run is resumed; every other one must match the checkpoint's.
 RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
-                  "eval_frequency", "log_frequency", "checkpoint_frequency", "capture_video")
+                  "eval_frequency", "log_frequency", "checkpoint_frequency", "capture_video", "exp_name")
 
 
 def atomic_write(path: str, write):

@@ -39,7 +39,8 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """name of the experiment, used in the default output directory"""
     torch_deterministic: bool = True
-    """use PyTorch's deterministic algorithms (same seed, same results on CPU)"""
+    """--no-torch-deterministic lets PyTorch pick non-deterministic algorithms (by default it uses deterministic
+    ones: the same seed gives the same results on CPU)"""
     cuda: bool = False
     """train on CUDA when it is available"""
     compile: bool = False
@@ -71,7 +72,8 @@ class Args:
     hidden_dim: int = 256
     """units in each of the two hidden layers of the actor and the critics"""
     autotune: bool = True
-    """tune the entropy coefficient towards the target entropy -act_dim"""
+    """--no-autotune keeps the entropy coefficient fixed at --alpha (by default it is tuned towards the target
+    entropy -act_dim)"""
     alpha: float = 1.0
     """initial entropy coefficient (fixed with --no-autotune)"""
 

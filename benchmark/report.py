@@ -99,6 +99,17 @@ def load_runs(results_dir: str) -> tuple:
     return runs, problems
 
 
+def cpu_name() -> str:
+    """The CPU's model name, for the machine line of a timing table."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
 def read_json(path: str) -> dict:
     with open(path) as f:
         return json.load(f)

@@ -14,7 +14,6 @@ import csv
 import io
 import json
 import os
-import platform
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -150,12 +149,7 @@ def main(args: Args) -> int:
         r, s = train_and_evaluate(name, args)
         rows += r
         summaries.append(s)
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = report.cpu_name()
     machine = f"{cpu}, {os.cpu_count()} cores, {args.threads} torch threads, device {args.device}"
     text = table(summaries, args)
     print(f"\n{machine}\n\n{text}")

@@ -26,6 +26,11 @@ METHODS = {
     "td3": Method("TD3", "td3_ofe.py", ("--no-ofe",), "TD3", "raw", ofe_depth=False),
     "ppo-ofe": Method("PPO (OFE)", "ppo_ofe.py", (), "PPO", "ofe"),
     "ppo": Method("PPO", "ppo_ofe.py", ("--no-ofe",), "PPO", "raw", ofe_depth=False),
+    # Why PPO (OFE) trails PPO (issue 12): features that do not drift, and features of unit scale
+    "ppo-ofe-freeze": Method("PPO (OFE) freeze-ofe", "ppo_ofe.py", ("--freeze-ofe",), "PPO"),
+    "ppo-ofe-standardize": Method("PPO (OFE) standardised z_o", "ppo_ofe.py", ("--ofe-standardize",), "PPO"),
+    # and smaller steps: one Adam step moves the policy's output ~11x more on z_o than on o (issue 12)
+    "ppo-ofe-lr3e-5": Method("PPO (OFE) lr 3e-5", "ppo_ofe.py", ("--learning-rate", "3e-5"), "PPO"),
     # Figure 4: the ablations of SAC (OFE) on Ant
     "sac-no-aux": Method("SAC no-aux", "sac_ofe.py", ("--no-aux",), "SAC"),
     "sac-no-bn": Method("SAC no-bn", "sac_ofe.py", ("--no-bn",), "SAC"),
@@ -75,6 +80,9 @@ SUITES = {
                    checkpoint_frequency=10_000),
     "ppo": Suite("PPO (OFE) against PPO on Hopper-v4 and Walker2d-v4, 300k steps: about 4 CPU-hours",
                  ("Hopper-v4", "Walker2d-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
+    "ppo-diagnosis": Suite("PPO (OFE) on Hopper-v4: frozen features, standardised features, a smaller step; 150k steps",
+                           ("Hopper-v4",), ("ppo-ofe-freeze", "ppo-ofe-standardize", "ppo-ofe-lr3e-5"), 2, 150_000,
+                           window=50_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,

@@ -17,7 +17,6 @@ import csv
 import io
 import json
 import os
-import platform
 import re
 import statistics
 import subprocess
@@ -47,7 +46,7 @@ class Args:
     scripts: tuple[str, ...] = ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")
     """scripts of the main table"""
     compile: bool = True
-    """also time --compile"""
+    """--no-compile leaves out the --compile configurations (by default they are timed too)"""
     scaling: bool = False
     """time sac_ofe.py against observation size, OFENet depth and OFENet width instead"""
     cleanrl_dir: str | None = None
@@ -185,12 +184,7 @@ def main(args: Args) -> int:
                   f"peak {peak:.0f} MiB", flush=True)
     reference = "CleanRL sac_continuous_action.py" if args.cleanrl_dir and not args.scaling else \
         ("obs Hopper 11-d raw" if args.scaling else None)
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = report.cpu_name()
     machine = f"{cpu}, {os.cpu_count()} cores, {args.threads} torch threads per run"
     text = table(results, reference)
     print(f"\n{machine}; {args.steps} learning steps per timing, median of {args.repeats}\n\n{text}")

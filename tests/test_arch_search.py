@@ -112,3 +112,12 @@ def test_growing_replay_samples_only_the_first_n_transitions(monkeypatch):
     row = arch.train_one(("densenet", 2, "swish", 1, {"ofe_units": 40, "no_bn": False, "updates": 60,
                                                      "batch_size": 8, "learning_rate": 3e-4}))
     assert seen == [min(n, 50) for n in range(1, 61)] and row["test_loss"] > 0
+
+
+def test_the_training_set_is_the_first_transitions_collected_in_order():
+    """The growing replay's "first N" must be the first N collected: consecutive transitions of one episode."""
+    args = arch.Args(env_id="HalfCheetah-v4", train_transitions=300, test_transitions=100)  # no termination
+    data = arch.collect(args, {})
+    obs, next_obs = data["train_obs"], data["train_next_obs"]
+    assert (obs[1:] == next_obs[:-1]).all()
+    assert (data["test_obs"][0] == next_obs[-1]).all()  # the test set comes after, from the same episode

@@ -50,3 +50,27 @@ def test_the_command_line_shows_the_line_and_exits_non_zero(tmp_path, script):
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert errors == [f"{script}: error: cannot make 'Hoper-v4': Environment `Hoper` doesn't exist. "
                       "Did you mean: `Hopper`?"]
+
+
+MORE_BAD = {
+    "negative seed": (["--seed", "-1"], "--seed must not be negative"),
+    "random phase as long as the run": (["--learning-starts", "300"], "must be below --total-timesteps"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MORE_BAD))
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_more_bad_input_is_one_clear_line(tmp_path, script, case):
+    flags, expected = MORE_BAD[case]
+    m, args = parse(script, flags, tmp_path)
+    with pytest.raises(SystemExit, match=expected):
+        m.main(args)
+    assert not (tmp_path / "run").exists()
+
+
+def test_ppo_out_of_memory_names_its_own_flag(tmp_path):
+    m, args = parse("ppo_ofe.py", ["--total-timesteps", str(10**11), "--ofe-buffer-size", str(10**11)], tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        m.main(args)
+    assert "no memory" in str(exit_info.value) and "--ofe-buffer-size" in str(exit_info.value)
+    assert "--buffer-size" not in str(exit_info.value).replace("--ofe-buffer-size", "")

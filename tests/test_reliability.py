@@ -9,7 +9,9 @@ from unittest import mock
 
 import pytest
 import torch
-from conftest import ROOT, load_script, read_csv, run_script, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, tensorboard_tags
+
+import run_utils as ru
 
 OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
               "--ofe-pretrain-steps", "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200",
@@ -24,6 +26,8 @@ RUNS = {  # 800 steps that evaluate every 200; with --checkpoint-frequency 300 t
 RUNS["ml_sac.py"] = [a.replace("--ofe-", "--ml-") for a in OFF_POLICY]
 HUGE_LR = {"sac_ofe.py": "--q-lr", "td3_ofe.py": "--learning-rate", "ppo_ofe.py": "--learning-rate",
            "ml_sac.py": "--q-lr"}
+_tiny = TINY_ARGS["sac_ofe.py"]
+TINY_ARGS_SAC = [a for i, a in enumerate(_tiny) if "--checkpoint-frequency" not in _tiny[max(i - 1, 0):i + 1]]
 RESULTS = ("return_mean", "return_std", "length_mean", "aux_loss")
 scripts = pytest.mark.parametrize("script", sorted(RUNS))
 
@@ -128,8 +132,44 @@ def test_output_dir_that_cannot_be_created_is_refused(tmp_path, script):
 @scripts
 def test_too_little_disk_for_a_checkpoint_is_refused(tmp_path, script):
     m = load_script(script)
-    args = m.Args(output_dir=str(tmp_path / "run"), total_timesteps=1000)
-    with mock.patch.object(m.shutil, "disk_usage", return_value=mock.Mock(free=1000)):
+    args = m.Args(output_dir=str(tmp_path / "run"), total_timesteps=20_000)
+    with mock.patch.object(ru.shutil, "disk_usage", return_value=mock.Mock(free=1000)):
         with pytest.raises(SystemExit, match="GiB free, less than a checkpoint needs"):
             m.main(args)
     assert not (tmp_path / "run").exists()
+
+
+def test_track_without_wandb_leaves_nothing_that_blocks_the_same_command(tmp_path, monkeypatch):
+    import tyro
+
+    m = load_script("sac_ofe.py")
+    monkeypatch.setitem(sys.modules, "wandb", None)  # import wandb fails, as where it is not installed
+    flags = [*TINY_ARGS_SAC, "--output-dir", str(tmp_path / "run")]
+    with pytest.raises(SystemExit, match="--track needs the wandb package"):
+        m.main(tyro.cli(m.Args, args=[*flags, "--track"], config=(tyro.conf.FlagCreatePairsOff,)))
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatch):
+    import tyro
+
+    inits = []
+    fake = mock.MagicMock()
+    fake.util.generate_id.side_effect = ["first-id", "second-id"]
+    fake.init.side_effect = lambda **kw: inits.append(kw)
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    m = load_script("sac_ofe.py")
+    out = tmp_path / "run"
+    flags = [*TINY_ARGS_SAC, "--track", "--checkpoint-frequency", "100", "--output-dir", str(out)]
+    parse = lambda extra: tyro.cli(m.Args, args=[*flags, *extra], config=(tyro.conf.FlagCreatePairsOff,))
+    m.main(parse(["--total-timesteps", "200"]))
+    m.main(parse(["--total-timesteps", "300", "--resume"]))
+    assert [kw["id"] for kw in inits] == ["first-id", "first-id"] and all(kw["resume"] == "allow" for kw in inits)
+    assert (out / "wandb_id.txt").read_text() == "first-id"
+
+
+def test_eta_waits_for_the_learning_phase(tmp_path):
+    proc = run_script("sac_ofe.py", *TINY_ARGS_SAC, "--output-dir", tmp_path / "run")
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("step ")]
+    assert "ETA once learning has run for a while" in lines[0]  # the interval to step 150 began in the random phase
+    assert "ETA 00:" in lines[-1]

@@ -9,7 +9,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, load_script, read_csv, read_json
+from conftest import ROOT, read_csv, read_json
+
+import run_utils as ru
 
 pytest.importorskip("stable_baselines3")
 from stable_baselines3 import SAC, TD3  # noqa: E402
@@ -85,13 +87,12 @@ def test_sizes_wiring_and_optimisers(name):
 
 
 def test_the_prediction_target_drops_the_contact_forces_as_the_scripts_do():
-    script = load_script("sac_ofe.py")
     cases = [("Hopper-v4", {}, 11), ("Ant-v4", {}, 27), ("Ant-v4", {"use_contact_forces": True}, 27),
              ("Ant-v5", {}, 27), ("Humanoid-v4", {}, 292), ("Humanoid-v5", {}, 270)]
     for env_id, kwargs, expected in cases:
         env = gym.make(env_id, **kwargs)
         vec_env = DummyVecEnv([lambda env_id=env_id, kwargs=kwargs: Monitor(gym.make(env_id, **kwargs))])
-        got = (script.default_target_dim(env), ofenet.default_target_dim(env), ofenet.default_target_dim(vec_env))
+        got = (ru.default_target_dim(env), ofenet.default_target_dim(env), ofenet.default_target_dim(vec_env))
         assert got == (expected,) * 3, (env_id, kwargs, got)
     policy_kwargs = dict(net_arch=[64, 64])
     model = OFESAC("MlpPolicy", gym.make("Ant-v4", use_contact_forces=True), policy_kwargs=policy_kwargs, **TINY)

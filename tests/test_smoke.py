@@ -51,7 +51,7 @@ def test_smoke(tmp_path, script, env_id, name):
         assert (obs_dim, config["target_dim"]) == (105, 27)
 
     rows = read_csv(out / "evaluations.csv")
-    assert list(rows[0]) == list(load_script(script).CSV_FIELDS)
+    assert list(rows[0]) == list(ru.CSV_FIELDS)
     assert [int(r["global_step"]) for r in rows] == [150, 300]
     assert all(float(r["length_mean"]) >= 1 and float(r["sps"]) > 0 for r in rows)
     aux_online = name in ("ofe", "no-bn", "mlp", "resnet")

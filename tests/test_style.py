@@ -57,3 +57,15 @@ def test_readme_links_resolve():
     targets = re.findall(r"\]\(([^)#:]+)\)", text)  # relative links and images, not URLs
     missing = [t for t in targets if not os.path.exists(os.path.join(ROOT, t))]
     assert targets and not missing, f"README links to missing files: {missing}"
+
+
+@pytest.mark.parametrize("path", SCRIPTS)
+def test_a_flag_that_defaults_to_on_describes_its_no_flag(path):
+    """tyro shows a bool that defaults to True as --no-<name> only: its help must say what that flag does."""
+    tree = ast.parse(open(os.path.join(ROOT, path)).read())
+    (args,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
+    for i, node in enumerate(args.body):
+        if isinstance(node, ast.AnnAssign) and ast.unparse(node.annotation) == "bool" and \
+                isinstance(node.value, ast.Constant) and node.value.value is True:
+            flag = "--no-" + node.target.id.replace("_", "-")
+            assert args.body[i + 1].value.value.startswith(flag), f"{path}: the help of {flag}"

@@ -1,0 +1,153 @@
+"""evaluate.py on a tiny run of every script: score, check (model.pt is the policy the last CSV row scored), film;
+the units of the policies on a scaled action range; what the training scripts film."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+import torch
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script
+
+import run_utils as ru
+
+SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"]
+VARIANTS = [(s, ()) for s in SCRIPTS] + [("sac_ofe.py", ("--no-ofe",)), ("ppo_ofe.py", ("--no-ofe",)),
+                                         ("ppo_ofe.py", ("--ofe-standardize",))]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """One tiny run per variant; Ant-v4 with its 111-d observation for SAC, whose env kwargs must come back."""
+    out = {}
+    for script, flags in VARIANTS:
+        run_dir = tmp_path_factory.mktemp("runs") / f"{script[:-3]}{''.join(flags)}"
+        run_script(script, "--output-dir", run_dir, *TINY_ARGS[script], *flags)
+        out[(script, flags)] = run_dir
+    ant = tmp_path_factory.mktemp("runs") / "ant"
+    run_script("sac_ofe.py", "--output-dir", ant, *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4", "--env-kwargs",
+               '{"use_contact_forces": true}', "--total-timesteps", "200")
+    out["ant"] = ant
+    return out
+
+
+@pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: v[0] + "".join(v[1]))
+def test_check_replays_the_last_evaluation_exactly(runs, variant):
+    run_dir = runs[variant]
+    proc = run_script("evaluate.py", run_dir, "--check")
+    last = read_csv(run_dir / "evaluations.csv")[-1]
+    result = read_json(run_dir / "evaluate.json")
+    assert result["check"] == {"global_step": int(last["global_step"]), "csv_return_mean": last["return_mean"],
+                               "replayed_return_mean": last["return_mean"], "match": True}
+    assert result["seeds"] == [ru.seed_for(1, 1, int(last["global_step"]), i) for i in range(2)]
+    assert "check passed" in proc.stdout
+
+
+def test_check_fails_in_one_line_when_model_pt_is_another_policy(runs, tmp_path):
+    run_dir = runs[("sac_ofe.py", ())]
+    model = torch.load(run_dir / "model.pt", weights_only=True)
+    model["actor"]["fc_mean.bias"] += 0.5  # not the policy the CSV scored
+    other = tmp_path / "other"
+    other.mkdir()
+    torch.save(model, other / "model.pt")
+    (other / "evaluations.csv").write_text((run_dir / "evaluations.csv").read_text())
+    proc = run_script("evaluate.py", other, "--check", check=False)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr and len(errors) == 1
+    assert "off by" in errors[0] and not read_json(other / "evaluate.json")["check"]["match"]
+
+
+def test_scores_a_run_from_its_file_alone_with_the_saved_env_kwargs(runs):
+    run_dir = runs["ant"]
+    proc = run_script("evaluate.py", run_dir, "--episodes", "3", "--seed", "5", "--stochastic")
+    result = read_json(run_dir / "evaluate.json")
+    assert result["episodes"] == 3 and result["seeds"] == [5, 6, 7] and result["deterministic"] is False
+    assert result["env_id"] == "Ant-v4" and result["script"] == "sac_ofe.py" and math.isfinite(result["return_mean"])
+    assert set(result) >= {"return_mean", "return_std", "length_mean", "model", "versions"}
+    assert "Ant-v4, 3 episodes (stochastic)" in proc.stdout
+    again = run_script("evaluate.py", run_dir, "--episodes", "3", "--seed", "5", "--stochastic")
+    assert again.stdout == proc.stdout  # --seed seeds the sampling too
+
+
+def one_error_line(proc):
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr[-2000:]
+    return errors[0]
+
+
+def test_bad_runs_get_one_line(runs, tmp_path):
+    assert "no model.pt" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
+    (tmp_path / "model.pt").write_bytes(b"not a model")
+    assert "cannot read" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
+    model = torch.load(runs[("td3_ofe.py", ())] / "model.pt", weights_only=True)
+    gone = dict(model, args=dict(model["args"], env_id="Gone-v0"))
+    torch.save(gone, tmp_path / "model.pt")
+    assert "cannot make 'Gone-v0'" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
+    other = dict(model, actor={k: torch.zeros(3, *v.shape) for k, v in model["actor"].items()})
+    torch.save(other, tmp_path / "model.pt")
+    assert "another version" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
+    renamed = dict(model, args={**model["args"], "a_flag_of_the_future": 1})
+    torch.save(renamed, tmp_path / "model.pt")
+    assert "another version" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
+
+
+def decode(path):
+    """(frame count, every 10th frame): an episode of 1,000 steps is 0.7 GB of frames."""
+    import imageio
+
+    count, kept = 0, []
+    with imageio.get_reader(path, format="FFMPEG") as reader:
+        for frame in reader:
+            if count % 10 == 0:
+                kept.append(frame)
+            count += 1
+    return count, np.stack(kept)
+
+
+def test_training_films_each_evaluation_and_evaluate_films_its_episodes(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
+    if ru.video_backend():
+        pytest.fail(f"no headless rendering here: {ru.video_backend()}")
+    run_dir = tmp_path / "run"
+    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--capture-video")
+    rows = read_csv(run_dir / "evaluations.csv")
+    videos = sorted(os.listdir(run_dir / "videos"))
+    assert videos == sorted(f"step{r['global_step']}.mp4" for r in rows)
+    run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video")
+    result = read_json(run_dir / "evaluate.json")
+    assert [os.path.basename(v) for v in result["videos"]] == ["episode0.mp4", "episode1.mp4"]
+    run_script("evaluate.py", run_dir, "--episodes", "1", "--capture-video", "--video-dir", tmp_path / "one")
+    result = read_json(run_dir / "evaluate.json")
+    count, frames = decode(tmp_path / "one" / "episode0.mp4")
+    # one frame after the reset and one a step, MuJoCo's default 480 x 480 RGB; the agent moves
+    assert count == result["length_mean"] + 1 and frames.shape[1:] == (480, 480, 3)
+    assert frames.astype(float).std(0).mean() > 0.5, "the frames do not change"
+
+
+def test_policies_act_in_unit_space_on_a_scaled_action_range():
+    """Humanoid's +-0.4: SAC's log-probability is that of the unit-range action (the target entropy -act_dim
+    means the same as on a +-1 task) and PPO samples in unit space, then scales."""
+    sac = load_script("sac_ofe.py")
+    torch.manual_seed(0)
+    unit = sac.Actor(5, 3, 16, -torch.ones(3), torch.ones(3))
+    scaled = sac.Actor(5, 3, 16, -0.4 * torch.ones(3), 0.4 * torch.ones(3))
+    scaled.load_state_dict(unit.state_dict() | {k: v for k, v in scaled.state_dict().items() if "action" in k})
+    z = torch.randn(64, 5)
+    torch.manual_seed(1)
+    a_unit, logp_unit = unit.sample(z)
+    torch.manual_seed(1)
+    a_scaled, logp_scaled = scaled.sample(z)
+    torch.testing.assert_close(a_scaled, 0.4 * a_unit)
+    assert torch.equal(logp_scaled, logp_unit)
+
+    ppo = load_script("ppo_ofe.py")
+    actor = ppo.Actor(5, 3, (16, 16), -0.5, -0.4 * np.ones(3), 0.4 * np.ones(3))
+    assert torch.equal(actor.to_env(torch.tensor([[2.0, -0.5, 0.25]])), torch.tensor([[0.4, -0.2, 0.1]]))
+    unit_range = ppo.Actor(5, 3, (16, 16), -0.5, -np.ones(3), np.ones(3))
+    assert torch.equal(unit_range.to_env(torch.tensor([[0.3, -2.0, 1.0]])), torch.tensor([[0.3, -1.0, 1.0]]))
+
+
+def test_evaluate_loads_no_training_code():
+    """evaluate.py reads a script's classes; main() must not run on import."""
+    src = open(os.path.join(ROOT, "evaluate.py")).read()
+    assert "exec_module" in src and ".main(" not in src
