@@ -116,6 +116,21 @@ class Args:
     same_params: bool = False
     """ablation: raw observations, hidden widths raised to OFE-PPO's actor parameter count"""
 
+    # Diagnostics of why PPO (OFE) trails PPO on Hopper and Walker2d (issue 19); the defaults are the release's
+    actor_input: Literal["z_o", "obs"] = "z_o"
+    """what the actor reads: z_o (the paper's), or only the normalised observation, which z_o carries as its last
+    entries (the OFENet still trains as usual)"""
+    critic_input: Literal["z_o", "obs"] = "z_o"
+    """what the critic reads: z_o (the paper's), or only the normalised observation"""
+    value_epochs: int | None = None
+    """passes of the value loss over each rollout, the first of the --update-epochs passes (default: all of them,
+    as in the release)"""
+    ofe_updates_per_rollout: int | None = None
+    """auxiliary updates after each rollout, before PPO's epochs (default: --horizon, as in the release)"""
+    ofe_pretrain_normalized: bool = False
+    """fit the normaliser to the random phase's observations, then pre-train the OFENet on normalised ones (the
+    release pre-trains on raw observations and then feeds normalised ones)"""
+
     # Evaluation and output
     eval_frequency: int = 5_000
     """steps between evaluations (one more at the end)"""
@@ -357,8 +372,10 @@ class Agent:
         self.hidden_dims = hidden
         self.normalizer = ObsNormalizer(obs_dim, args.obs_clip).to(device)
         self.z_norm = ObsNormalizer(self.feats.dim_z_o, args.obs_clip).to(device) if args.ofe_standardize else None
-        self.actor = Actor(self.feats.dim_z_o, act_dim, hidden, args.log_std_init, action_low, action_high).to(device)
-        self.critic = mlp(self.feats.dim_z_o, hidden, 1, out_std=1.0).to(device)
+        in_dim = {"z_o": self.feats.dim_z_o, "obs": obs_dim}
+        self.actor = Actor(in_dim[args.actor_input], act_dim, hidden, args.log_std_init, action_low,
+                           action_high).to(device)
+        self.critic = mlp(in_dim[args.critic_input], hidden, 1, out_std=1.0).to(device)
 
         # Under no-aux the critic's loss trains the OFENet, with the agent's optimiser.
         params = [*self.actor.parameters(), *self.critic.parameters()]
@@ -375,15 +392,26 @@ class Agent:
         z_o = self.feats.encode_obs(obs_n)
         return z_o if self.z_norm is None else self.z_norm(z_o)
 
+    def inputs(self, obs_n, z_o):
+        """What the actor and the critic read: z_o, or the normalised observation (--actor-input, --critic-input)."""
+        pick = {"z_o": z_o, "obs": obs_n}
+        return pick[self.args.actor_input], pick[self.args.critic_input]
+
     @torch.no_grad()
     def features(self, obs):
-        """z_o of raw observations: normalised, then through the OFENet in eval() mode."""
-        return self.encode(self.normalizer(torch.as_tensor(obs, dtype=torch.float32, device=self.device)))
+        """The actor's and the critic's inputs for raw observations: normalised, then through the OFENet in eval()
+        mode."""
+        obs_n = self.normalizer(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
+        return self.inputs(obs_n, self.encode(obs_n))
+
+    @torch.no_grad()
+    def value(self, obs):
+        return self.critic(self.features(obs)[1]).squeeze(-1)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        z_o = self.features(obs)
-        action = self.actor.deterministic(z_o) if deterministic else self.actor.sample(z_o)[0]
+        x_actor = self.features(obs)[0]
+        action = self.actor.deterministic(x_actor) if deterministic else self.actor.sample(x_actor)[0]
         return self.actor.to_env(action).cpu().numpy()
 
     def aux_update(self, batch, normalize: bool = True):
@@ -408,29 +436,37 @@ class Agent:
         with torch.no_grad():  # the features do not change during the epochs: one pass for the whole rollout
             if self.z_norm is not None:
                 self.z_norm.update(self.feats.encode_obs(rollout["obs"]))
-            z_o_all = self.encode(rollout["obs"])
-        for _ in range(args.update_epochs):
+            x_actor_all, x_critic_all = self.inputs(rollout["obs"], self.encode(rollout["obs"]))
+        value_epochs = args.update_epochs if args.value_epochs is None else args.value_epochs
+        for epoch in range(args.update_epochs):
             for idx in torch.randperm(n, device=self.device).split(args.minibatch_size):
-                obs, act, z_o = rollout["obs"][idx], rollout["act"][idx], z_o_all[idx]
-                if args.no_aux:  # the critic's loss trains the OFENet: its one pass in train() mode
-                    self.feats.train()
-                    z_critic = self.encode(obs)
+                obs, act, x_actor, x_critic = rollout["obs"][idx], rollout["act"][idx], x_actor_all[idx], \
+                    x_critic_all[idx]
+                if args.no_aux and args.critic_input == "z_o":  # the critic's loss trains the OFENet: its one pass
+                    self.feats.train()                             # in train() mode
+                    x_critic = self.encode(obs)
                     self.feats.eval()
-                else:
-                    z_critic = z_o
-                log_prob, entropy = self.actor.log_prob(z_o, act)
+                log_prob, entropy = self.actor.log_prob(x_actor, act)
                 ratio = (log_prob - rollout["logp"][idx]).exp()
                 policy_loss = -torch.min(ratio * adv[idx], ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
                                          * adv[idx]).mean()
-                value_loss = (self.critic(z_critic).squeeze(-1) - rollout["ret"][idx]).pow(2).mean()
+                loss = policy_loss
+                if epoch < value_epochs:
+                    value_loss = (self.critic(x_critic).squeeze(-1) - rollout["ret"][idx]).pow(2).mean()
+                    loss = loss + value_loss
+                    losses.add({"value_loss": value_loss.detach()})
                 self.optimizer.zero_grad(set_to_none=True)
-                (policy_loss + value_loss).backward()
+                loss.backward()
                 self.optimizer.step()
                 with torch.no_grad():
                     approx_kl = ((ratio - 1) - ratio.log()).mean()
                     clipfrac = ((ratio - 1).abs() > args.clip_coef).float().mean()
-                losses.add({"policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(),
-                            "entropy": entropy.mean().detach(), "approx_kl": approx_kl, "clipfrac": clipfrac})
+                losses.add({"policy_loss": policy_loss.detach(), "entropy": entropy.mean().detach(),
+                            "approx_kl": approx_kl, "clipfrac": clipfrac})
+        with torch.no_grad():  # the critic's fit to the returns it has just been trained on
+            fitted = explained_variance(self.critic(x_critic_all).squeeze(-1), rollout["ret"])
+        if fitted is not None:
+            losses.add({"value_ev_fitted": fitted})
         return {k: v / losses.counts[k] for k, v in losses.sums.items()}
 
     def modules(self):
@@ -472,6 +508,27 @@ def advantages_and_returns(rew, val, ended, bootstrap, gamma: float, lam: float)
     return adv, ret
 
 
+def explained_variance(val, ret):
+    """1 - Var(ret - val) / Var(ret): 1 for a perfect critic, 0 for a constant one; None where ret is constant."""
+    var = ret.var()
+    return None if var.item() == 0 else 1 - (ret - val).var() / var
+
+
+def value_fit(val, ret, term, before: int = 20) -> dict:
+    """How well the critic that collected a rollout predicts its returns (shapes (T, num_envs)); it has not trained
+    on this rollout yet. Its explained variance, and its mean absolute error on the `before` steps that end in a
+    termination (a fall) and on the others."""
+    err, near = (val - ret).abs(), torch.zeros_like(term)
+    for t, i in term.nonzero().tolist():
+        near[max(t - before + 1, 0): t + 1, i] = True
+    stats = {"value_ev_new": explained_variance(val, ret)}
+    if near.any():
+        stats["value_err_before_term"] = err[near].mean()
+    if not near.all():
+        stats["value_err_other"] = err[~near].mean()
+    return {k: v for k, v in stats.items() if v is not None}
+
+
 def checkpoint_bytes(args: Args, obs_dim: int, act_dim: int) -> int:
     """A checkpoint's size once the OFENet's replay is full (it dominates): 4 bytes per stored float."""
     rows = 0 if args.no_ofe or args.same_params or args.no_aux else min(args.ofe_buffer_size, args.total_timesteps)
@@ -496,6 +553,13 @@ def check_args(args: Args) -> dict:
                 "update_epochs")
     if args.ofe_standardize and (args.no_ofe or args.same_params):
         ru.fail("--ofe-standardize standardises the OFENet's features, and this run has none")
+    if args.value_epochs is not None and not 1 <= args.value_epochs <= args.update_epochs:
+        ru.fail(f"--value-epochs must lie in [1, --update-epochs={args.update_epochs}], not {args.value_epochs}")
+    if args.ofe_updates_per_rollout is not None and args.ofe_updates_per_rollout < 0:
+        ru.fail(f"--ofe-updates-per-rollout must not be negative, not {args.ofe_updates_per_rollout}")
+    learns_aux = not (args.no_ofe or args.same_params or args.no_aux)
+    if args.ofe_pretrain_normalized and not learns_aux:
+        ru.fail("--ofe-pretrain-normalized changes the OFENet's pre-training, and this run has none")
     random_phase = "learning_starts" if not (args.no_ofe or args.same_params or args.no_aux) else None
     return ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps", "learning_starts"), random_phase)
 
@@ -583,45 +647,46 @@ def main(args: Args) -> str:
         evaluate_if_due(step - args.num_envs)
     if random_steps and not args.resume:  # on unnormalised observations, as in the release
         t0 = time.time()
-        losses = [agent.aux_update(pretrain_rb.sample(args.ofe_pretrain_batch_size), normalize=False)
-                  for _ in range(args.ofe_pretrain_steps)]
+        if args.ofe_pretrain_normalized:  # the scale the OFENet will see in the rollouts, from its first update on
+            agent.normalizer.update(pretrain_rb.data[: pretrain_rb.size, :obs_dim])
+        losses = [agent.aux_update(pretrain_rb.sample(args.ofe_pretrain_batch_size),
+                                   normalize=args.ofe_pretrain_normalized) for _ in range(args.ofe_pretrain_steps)]
         run.log_pretraining(step, losses, time.time() - t0)
 
     while step < args.total_timesteps:
         # one rollout of the current policy, OFENet and normaliser
         steps = min(args.horizon, math.ceil((args.total_timesteps - step) / args.num_envs))
-        roll = {k: [] for k in ("obs", "act", "logp", "rew", "val", "ended", "bootstrap")}
+        roll = {k: [] for k in ("obs", "act", "logp", "rew", "val", "ended", "term", "bootstrap")}
         for _ in range(steps):
             with torch.no_grad():
                 raw_obs = torch.as_tensor(obs, dtype=torch.float32, device=device)
-                z_o = agent.encode(agent.normalizer(raw_obs))
-                action, logp = agent.actor.sample(z_o)
-                value = agent.critic(z_o).squeeze(-1)
+                x_actor, x_critic = agent.features(raw_obs)
+                action, logp = agent.actor.sample(x_actor)
+                value = agent.critic(x_critic).squeeze(-1)
             obs, final_obs, rew, term, trunc = env_step(agent.actor.to_env(action).cpu().numpy(), rb)
             bootstrap = torch.zeros(args.num_envs, device=device)
             if trunc.any():  # a time-out is no termination: its value bootstraps from the final observation
-                with torch.no_grad():
-                    v_final = agent.critic(agent.features(final_obs[trunc])).squeeze(-1)
-                bootstrap[torch.as_tensor(trunc, device=device)] = v_final
+                bootstrap[torch.as_tensor(trunc, device=device)] = agent.value(final_obs[trunc])
             for k, v in (("obs", raw_obs), ("act", action), ("logp", logp), ("val", value), ("bootstrap", bootstrap),
                          ("rew", torch.as_tensor(rew, dtype=torch.float32, device=device)),
-                         ("ended", torch.as_tensor(term | trunc, device=device))):
+                         ("ended", torch.as_tensor(term | trunc, device=device)),
+                         ("term", torch.as_tensor(term, device=device))):
                 roll[k].append(v)
             step += args.num_envs
             evaluate_if_due(step - args.num_envs)
-        with torch.no_grad():  # the rollout's last step bootstraps from V(o_T) where its episode goes on
-            v_last = agent.critic(agent.features(obs)).squeeze(-1)
-            roll["bootstrap"][-1] = torch.where(roll["ended"][-1], roll["bootstrap"][-1], v_last)
+        # the rollout's last step bootstraps from V(o_T) where its episode goes on
+        roll["bootstrap"][-1] = torch.where(roll["ended"][-1], roll["bootstrap"][-1], agent.value(obs))
         roll = {k: torch.stack(v) for k, v in roll.items()}
         adv, ret = advantages_and_returns(roll["rew"], roll["val"], roll["ended"], roll["bootstrap"],
                                           args.gamma, args.gae_lambda)
+        log_means.add(value_fit(roll["val"], ret, roll["term"]))
         flat = lambda x: x.reshape(-1, *x.shape[2:])
 
         # The authors' order: the normaliser and the OFENet learn from the rollout first, then PPO's epochs run on
         # the new features, its ratios against the policy that collected the rollout.
         agent.normalizer.update(flat(roll["obs"]))
         if rb is not None:
-            for _ in range(args.horizon):
+            for _ in range(args.horizon if args.ofe_updates_per_rollout is None else args.ofe_updates_per_rollout):
                 aux = {"aux_loss": agent.aux_update(rb.sample(args.ofe_batch_size))}
                 log_means.add(aux)
                 eval_means.add(aux)

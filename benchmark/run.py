@@ -34,7 +34,7 @@ import suites  # noqa: E402
 
 @dataclass
 class Args:
-    suite: Literal["smoke", "quick", "ppo", "ppo-diagnosis", "paper", "ablation", "dimensionality"] = "smoke"
+    suite: Literal[tuple(suites.SUITES)] = "smoke"  # type: ignore[valid-type]
     """the suite to run (benchmark/suites.py)"""
     envs: tuple[str, ...] | None = None
     """tasks to run instead of the suite's (any Gymnasium ids)"""

@@ -17,6 +17,7 @@ class Method:
     ofe_depth: bool = True  # takes the paper's per-task OFENet depth (--ofe-layers)
 
 
+NO_TERMINATION = ("--env-kwargs", '{"terminate_when_unhealthy": false}')
 METHODS = {
     "sac-ofe": Method("SAC (OFE)", "sac_ofe.py", (), "SAC", "ofe"),
     "sac": Method("SAC", "sac_ofe.py", ("--no-ofe",), "SAC", "raw", ofe_depth=False),
@@ -31,6 +32,22 @@ METHODS = {
     "ppo-ofe-standardize": Method("PPO (OFE) standardised z_o", "ppo_ofe.py", ("--ofe-standardize",), "PPO"),
     # and smaller steps: one Adam step moves the policy's output ~11x more on z_o than on o (issue 12)
     "ppo-ofe-lr3e-5": Method("PPO (OFE) lr 3e-5", "ppo_ofe.py", ("--learning-rate", "3e-5"), "PPO"),
+    # Issue 19's arms: where and why the features hurt PPO on Hopper and Walker2d. Which network reads z_o,
+    "ppo-ofe-obs-obs": Method("PPO (OFE) actor obs, critic obs", "ppo_ofe.py",
+                              ("--actor-input", "obs", "--critic-input", "obs"), "PPO"),
+    "ppo-ofe-actor-obs": Method("PPO (OFE) actor obs, critic z_o", "ppo_ofe.py", ("--actor-input", "obs"), "PPO"),
+    "ppo-ofe-critic-obs": Method("PPO (OFE) actor z_o, critic obs", "ppo_ofe.py", ("--critic-input", "obs"), "PPO"),
+    # capacity (with its raw control), the features' width, their drift, pre-training on the agent's scale,
+    "ppo-ofe-h256": Method("PPO (OFE) hidden 256", "ppo_ofe.py", ("--hidden-dim", "256"), "PPO"),
+    "ppo-h256": Method("PPO hidden 256", "ppo_ofe.py", ("--no-ofe", "--hidden-dim", "256"), "PPO", ofe_depth=False),
+    "ppo-ofe-aux256": Method("PPO (OFE) 256 aux updates per rollout", "ppo_ofe.py",
+                             ("--ofe-updates-per-rollout", "256"), "PPO"),
+    "ppo-ofe-ofelr3e-5": Method("PPO (OFE) ofe-lr 3e-5", "ppo_ofe.py", ("--ofe-lr", "3e-5"), "PPO"),
+    "ppo-ofe-pretrain-norm": Method("PPO (OFE) pre-trained normalised", "ppo_ofe.py", ("--ofe-pretrain-normalized",),
+                                    "PPO"),
+    # and episodes that do not end in a fall (a diagnostic, not the paper's setting)
+    "ppo-ofe-noterm": Method("PPO (OFE) no termination", "ppo_ofe.py", NO_TERMINATION, "PPO"),
+    "ppo-noterm": Method("PPO no termination", "ppo_ofe.py", ("--no-ofe", *NO_TERMINATION), "PPO", ofe_depth=False),
     # Figure 4: the ablations of SAC (OFE) on Ant
     "sac-no-aux": Method("SAC no-aux", "sac_ofe.py", ("--no-aux",), "SAC"),
     "sac-no-bn": Method("SAC no-bn", "sac_ofe.py", ("--no-bn",), "SAC"),
@@ -38,6 +55,8 @@ METHODS = {
     "sac-freeze-ofe": Method("SAC freeze-ofe", "sac_ofe.py", ("--freeze-ofe",), "SAC"),
 }
 # Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah
+for units in (24, 60, 120):  # issue 19: z_o's width (the default adds 240 units)
+    METHODS[f"ppo-ofe-u{units}"] = Method(f"PPO (OFE) {units} units", "ppo_ofe.py", ("--ofe-units", str(units)), "PPO")
 for units in (4, 8, 16, 32, 64, 128):
     METHODS[f"sac-ofe-u{units}"] = Method(f"OFE {units}x8", "sac_ofe.py", ("--ofe-layers", "8", "--ofe-units",
                                                                             str(8 * units)), "SAC", ofe_depth=False)
@@ -78,11 +97,21 @@ SUITES = {
                    ("HalfCheetah-v4", "Hopper-v4"), ("sac-ofe", "sac"), 3, 30_000, window=10_000,
                    flags=("--learning-starts", "5000", "--ofe-pretrain-steps", "5000", "--eval-frequency", "2500"),
                    checkpoint_frequency=10_000),
-    "ppo": Suite("PPO (OFE) against PPO on Hopper-v4 and Walker2d-v4, 300k steps: about 4 CPU-hours",
-                 ("Hopper-v4", "Walker2d-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
+    # The early-learning picture of Table 1's main claim on four of its tasks (issue 20): the paper's depth per task,
+    # 10k random steps, 10k pre-training updates (the scripts' defaults), evaluation every 5k steps.
+    "short": Suite("SAC (OFE) against SAC on Hopper, Walker2d, HalfCheetah and Ant (111-d), 50k steps, 3 seeds",
+                   ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4"), ("sac-ofe", "sac"), 3, 50_000,
+                   window=10_000, checkpoint_frequency=10_000),
+    "ppo": Suite("PPO (OFE) against PPO on Hopper-v4, Walker2d-v4 and HalfCheetah-v4, 300k steps: about 6 CPU-hours",
+                 ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
     "ppo-diagnosis": Suite("PPO (OFE) on Hopper-v4: frozen features, standardised features, a smaller step; 150k steps",
                            ("Hopper-v4",), ("ppo-ofe-freeze", "ppo-ofe-standardize", "ppo-ofe-lr3e-5"), 2, 150_000,
                            window=50_000),
+    "ppo-arms": Suite("issue 19's arms of PPO (OFE) beside PPO (OFE) and PPO on Hopper-v4 and Walker2d-v4, 150k steps",
+                      ("Hopper-v4", "Walker2d-v4"),
+                      ("ppo-ofe", "ppo", "ppo-ofe-obs-obs", "ppo-ofe-actor-obs", "ppo-ofe-critic-obs", "ppo-ofe-noterm",
+                       "ppo-noterm", "ppo-ofe-h256", "ppo-h256", "ppo-ofe-u24", "ppo-ofe-u60", "ppo-ofe-u120",
+                       "ppo-ofe-aux256", "ppo-ofe-ofelr3e-5", "ppo-ofe-pretrain-norm"), 2, 150_000, window=50_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,
