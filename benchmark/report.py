@@ -92,6 +92,11 @@ def load_runs(results_dir: str) -> tuple:
             curve = curve[["global_step", "return_mean"]].astype({"global_step": int, "return_mean": float})
             if curve.empty or curve["return_mean"].isna().any() or not curve["global_step"].is_monotonic_increasing:
                 raise ValueError("no evaluation, a missing value, or steps out of order")
+            # A harness run still under way (or killed) would be scored on a shorter run than its seeds: left out.
+            if meta is not None and "steps" in meta and curve["global_step"].iloc[-1] < int(meta["steps"]):
+                problems.append(f"{root}: left out, unfinished (evaluated up to step {curve['global_step'].iloc[-1]}"
+                                f" of {int(meta['steps'])})")
+                continue
         except (OSError, ValueError, KeyError, TypeError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
             problems.append(f"{root}: skipped, unreadable ({type(e).__name__}: {e})")
             continue

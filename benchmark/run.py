@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import launch  # noqa: E402
 import report  # noqa: E402
 import suites  # noqa: E402
+import update_stats  # noqa: E402
 
 
 @dataclass
@@ -127,14 +128,32 @@ def env_dims(env_id: str, flags: list):
     return _DIMS[env_id, kwargs]
 
 
+def same_run(command: list, other: list) -> bool:
+    """Whether two command lines make the same run wherever the repository lies: the interpreter, the script's
+    folder, the run directory, the experiment's name and --resume/--overwrite aside."""
+    def key(cmd):
+        cmd = [os.path.basename(cmd[1]), *cmd[2:]]
+        for flag in ("--output-dir", "--exp-name"):
+            if flag in cmd:
+                at = cmd.index(flag)
+                del cmd[at: at + 2]
+        return [c for c in cmd if c not in ("--resume", "--overwrite")]
+    return key(command) == key(other)
+
+
 def status(run: dict) -> str:
-    """finished (its evaluations reached the target), resumable (a checkpoint), or new."""
+    """finished (its evaluations reached the target), changed (they did, for a command that the suite no longer
+    gives: it runs again), resumable (a checkpoint), or new."""
     csv_path = os.path.join(run["run_dir"], "evaluations.csv")
     try:
         with open(csv_path) as f:
             last = f.read().strip().splitlines()[-1].split(",")[0]
         if int(last) >= run["steps"]:
-            return "finished"
+            try:  # run.json says what made the evaluations (the harness writes it as the run starts)
+                made_by = report.read_json(os.path.join(run["run_dir"], "run.json"))["command"]
+            except (OSError, ValueError, KeyError, TypeError):
+                return "finished"  # a run made before run.json, or by hand: its evaluations are what we have
+            return "finished" if same_run(made_by, run["command"]) else "changed"
     except (OSError, IndexError, ValueError):
         pass
     return "resumable" if os.path.exists(os.path.join(run["run_dir"], "checkpoint.pt")) else "new"
@@ -161,12 +180,26 @@ def remove_checkpoint(run: dict):
             pass
 
 
+def write_run_summary(run: dict, seconds: float):
+    """A finished run's run_summary.json: how long it took and the means of its TensorBoard scalars, so that the
+    results store (evaluations.csv, config.json, run.json and this file; docs/results-store.md) keeps them when
+    the events, the checkpoint and the model are left out of git."""
+    try:
+        scalars = update_stats.run_scalars(run["run_dir"])
+    except Exception as e:  # no or unreadable events: the summary says so, the run stays finished
+        scalars = {"error": f"{type(e).__name__}: {e}"}
+    atomic_json(os.path.join(run["run_dir"], "run_summary.json"), {
+        "seconds": round(seconds, 1), "steps": run["steps"], "sps": round(run["steps"] / max(seconds, 1e-9), 1),
+        "cpu": report.cpu_name(), "scalars": scalars})
+
+
 def disk_text(runs: list, states: dict, workers: int, keep: bool) -> str:
     """The plan's disk estimate: checkpoints dominate (replay buffers, at their largest once full)."""
     sizes = [run["checkpoint_bytes"] for run in runs]
     known = [b for b in sizes if b is not None]
     resumed = sum(run["checkpoint_bytes"] or 0 for run in runs if states[run["key"]] == "resumable")
-    fresh = sorted((run["checkpoint_bytes"] or 0 for run in runs if states[run["key"]] == "new"), reverse=True)
+    fresh = sorted((run["checkpoint_bytes"] or 0 for run in runs if states[run["key"]] in ("new", "changed")),
+                   reverse=True)
     peak = sum(known) if keep else resumed + sum(fresh[:workers])
     text = (f"disk: at most {sum(known) / 2**30:.1f} GiB of checkpoints, all kept (--keep-checkpoints)" if keep else
             f"disk: at most {peak / 2**30:.1f} GiB of checkpoints at once, each removed as its run finishes "
@@ -188,20 +221,23 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
             "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")} | {"suite": args.suite})
 
-    t0, counts, cost_done = time.time(), {"running": 0, "done": 0, "failed": 0}, 0.0
+    t0, counts, cost_done, started = time.time(), {"running": 0, "done": 0, "failed": 0}, 0.0, {}
     busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
     total_cost = sum(run["cost_s"] for run in todo)
 
     def progress(event, run, code=None):
         nonlocal cost_done
         if event == "start":
+            started[run["key"]] = time.time()
             counts["running"] += 1
             word = "resume" if "--resume" in run["command"] else "start"
         else:
             counts["running"] -= 1
             counts["done" if code == 0 else "failed"] += 1
-            if code == 0 and not args.keep_checkpoints:
-                remove_checkpoint(run)
+            if code == 0:
+                write_run_summary(run, time.time() - started[run["key"]])
+                if not args.keep_checkpoints:
+                    remove_checkpoint(run)
             cost_done += run["cost_s"]
             word = "done" if code == 0 else f"FAILED ({code})"
         elapsed = time.time() - t0

@@ -2,8 +2,9 @@
 
     python benchmark/update_stats.py benchmark/results/ppo --out docs/ppo-update-stats.csv
 
-For each run (a folder with evaluations.csv and TensorBoard events) and each tag: the mean over the whole run, and
-over its first and second halves of steps. Prints a markdown table and writes the CSV.
+For each run (a folder with evaluations.csv and TensorBoard events, or the run_summary.json that the harness writes
+for the results store) and each tag: the mean over the whole run, and over its first and second halves of steps.
+Prints a markdown table and writes the CSV.
 """
 
 import csv
@@ -30,8 +31,22 @@ def scalars(run_dir: str, tags: tuple) -> dict:
 
     acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
     acc.Reload()
-    have = set(acc.Tags()["scalars"])
-    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in tags if tag in have}
+    have = acc.Tags()["scalars"]
+    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in have if tags is None or tag in tags}
+
+
+def run_scalars(run_dir: str) -> dict:
+    """Every TensorBoard scalar of one run: its mean over the run and over each half of its steps, its last step and
+    its number of points."""
+    out = {}
+    for tag, points in scalars(run_dir, None).items():
+        if not points:
+            continue
+        half, last = points[-1][0] / 2, points[-1][0]
+        mean = lambda pts: sum(v for _, v in pts) / len(pts) if pts else None
+        out[tag] = {"mean": mean(points), "first_half": mean([p for p in points if p[0] <= half]),
+                    "second_half": mean([p for p in points if p[0] > half]), "last_step": last, "points": len(points)}
+    return out
 
 
 def main(args: Args) -> list:
@@ -40,7 +55,14 @@ def main(args: Args) -> list:
     rows = []
     for root, dirs, files in sorted(os.walk(args.results_dir)):
         dirs.sort()
-        if "evaluations.csv" not in files or not any(f.startswith("events.out") for f in files):
+        if "evaluations.csv" not in files:
+            continue
+        if any(f.startswith("events.out") for f in files):
+            stats = run_scalars(root)
+        elif "run_summary.json" in files:  # the results store keeps the means, not the events
+            with open(os.path.join(root, "run_summary.json")) as f:
+                stats = json.load(f).get("scalars", {})
+        else:
             continue
         meta = {}
         for name in ("run.json", "config.json"):
@@ -49,18 +71,15 @@ def main(args: Args) -> list:
                     meta = json.load(f)
                 break
         row = {"run": os.path.relpath(root, args.results_dir), "label": meta.get("label", "")}
-        for tag, points in scalars(root, args.tags).items():
-            if not points:
-                continue
-            half = points[-1][0] / 2
-            mean = lambda pts: sum(v for _, v in pts) / len(pts) if pts else float("nan")
-            short = tag.split("/")[-1]
-            row[f"{short}_mean"] = mean(points)
-            row[f"{short}_first_half"] = mean([p for p in points if p[0] <= half])
-            row[f"{short}_second_half"] = mean([p for p in points if p[0] > half])
+        for tag in args.tags:
+            if isinstance(stats.get(tag), dict):
+                short = tag.split("/")[-1]
+                for part in ("mean", "first_half", "second_half"):
+                    row[f"{short}_{part}"] = float("nan") if stats[tag][part] is None else stats[tag][part]
         rows.append(row)
     if not rows:
-        raise SystemExit(f"update_stats.py: error: no run with TensorBoard events under {args.results_dir}")
+        raise SystemExit(f"update_stats.py: error: no run with TensorBoard events or run_summary.json under "
+                         f"{args.results_dir}")
     fields = list(dict.fromkeys(k for r in rows for k in r))
     out = args.out or os.path.join(args.results_dir, "update_stats.csv")
     with open(out, "w", newline="") as f:

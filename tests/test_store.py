@@ -1,0 +1,92 @@
+"""The results store: git keeps each harness run's small files, and a fresh clone knows its finished runs from them
+(docs/results-store.md)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pandas as pd
+from conftest import ROOT, read_json
+
+sys.path.insert(0, os.path.join(ROOT, "benchmark"))
+import run as harness_module  # noqa: E402
+import update_stats  # noqa: E402
+
+STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json")
+
+
+def harness(*args):
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    return proc
+
+
+def test_git_keeps_the_small_files_of_a_run_and_nothing_else():
+    run_dir = "benchmark/results/some-suite/Hopper-v4/ppo/seed1"
+    names = (*STORED, "model.pt", "checkpoint.pt", "events.out.tfevents.1.vm.2.0", "log.txt", "videos/step5.mp4")
+    proc = subprocess.run(["git", "check-ignore", "--no-index", "--stdin"], cwd=ROOT, capture_output=True, text=True,
+                          input="\n".join(f"{run_dir}/{n}" for n in names) + "\n")
+    ignored = {os.path.relpath(p, run_dir) for p in proc.stdout.split()}
+    assert ignored == {"model.pt", "checkpoint.pt", "events.out.tfevents.1.vm.2.0", "log.txt", "videos/step5.mp4"}
+    # the report's outputs are made again from the runs: not stored either
+    suite_files = ["benchmark/results/some-suite/report.md", "benchmark/results/some-suite/curves.png"]
+    proc = subprocess.run(["git", "check-ignore", "--no-index", *suite_files], cwd=ROOT, capture_output=True, text=True)
+    assert proc.stdout.split() == suite_files
+
+
+def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
+    flags = ("--suite", "smoke", "--methods", "ppo", "--seeds", 1)
+    done = tmp_path / "ran"
+    harness(*flags, "--results-dir", done)
+    run_dir = done / "Hopper-v4" / "ppo" / "seed1"
+    summary = read_json(run_dir / "run_summary.json")
+    assert summary["seconds"] > 0 and summary["steps"] == 600
+    kl = summary["scalars"]["losses/approx_kl"]
+    assert kl["last_step"] == 600 and kl["points"] == 3 and kl["mean"] > 0  # one point per rollout of 200 steps
+
+    # what a clone of the repository holds: the stored files alone, elsewhere on disk
+    clone = tmp_path / "clone"
+    (clone / "Hopper-v4" / "ppo" / "seed1").mkdir(parents=True)
+    for name in STORED:
+        shutil.copy(run_dir / name, clone / "Hopper-v4" / "ppo" / "seed1" / name)
+    again = harness(*flags, "--results-dir", clone)
+    assert "1 finished already, 0 to run" in again.stdout and "start:" not in again.stdout
+    assert len(pd.read_csv(clone / "report.csv")) == 1
+    # the update statistics come from run_summary.json where the events are not kept
+    stats = update_stats.main(update_stats.Args(str(clone), out=str(tmp_path / "stats.csv")))
+    assert stats[0]["approx_kl_mean"] == kl["mean"]
+
+    # a suite whose command for the run has changed runs it again
+    meta = read_json(clone / "Hopper-v4" / "ppo" / "seed1" / "run.json")
+    meta["command"] = [*meta["command"], "--gamma", "0.9"]
+    (clone / "Hopper-v4" / "ppo" / "seed1" / "run.json").write_text(json.dumps(meta))
+    plan = harness(*flags, "--results-dir", clone, "--dry-run")
+    assert "0 finished already, 1 to run" in plan.stdout and "[changed]" in plan.stdout
+
+
+def test_the_same_run_wherever_the_repository_lies():
+    a = ["/usr/bin/python3", "/work/main/ppo_ofe.py", "--env-id", "Hopper-v4", "--exp-name", "ppo", "--output-dir",
+         "/work/main/benchmark/results/x", "--overwrite"]
+    b = ["/venv/bin/python", "/tmp/clone/ppo_ofe.py", "--env-id", "Hopper-v4", "--exp-name", "ppo_ofe",
+         "--output-dir", "/tmp/clone/benchmark/results/x", "--resume"]
+    assert harness_module.same_run(a, b)
+    assert not harness_module.same_run(a, [*b[:3], "Walker2d-v4", *b[4:]])
+    assert not harness_module.same_run(a, [b[0], "/tmp/clone/sac_ofe.py", *b[2:]])
+
+
+def test_the_report_leaves_out_an_unfinished_harness_run(tmp_path):
+    import report
+
+    for seed, last in ((1, 600), (2, 400)):
+        run_dir = tmp_path / "Hopper-v4" / "ppo" / f"seed{seed}"
+        run_dir.mkdir(parents=True)
+        rows = [f"{s},{s / 10},0,10,,50,1" for s in range(200, last + 1, 200)]
+        (run_dir / "evaluations.csv").write_text(",".join(report.COLUMNS) + "\n" + "\n".join(rows) + "\n")
+        (run_dir / "run.json").write_text(json.dumps({"env_id": "Hopper-v4", "label": "PPO", "algo": "PPO",
+                                                      "role": "raw", "seed": seed, "steps": 600}))
+    runs, problems = report.load_runs(str(tmp_path))
+    assert [r.seed for r in runs] == [1]
+    assert len(problems) == 1 and "seed2: left out, unfinished (evaluated up to step 400 of 600)" in problems[0]
