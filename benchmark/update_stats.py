@@ -13,6 +13,7 @@ import os
 import sys
 from dataclasses import dataclass
 
+import pandas as pd
 import tyro
 
 
@@ -24,6 +25,8 @@ class Args:
     """the TensorBoard scalars to average"""
     out: str | None = None
     """the CSV to write (default: <results_dir>/update_stats.csv)"""
+    window: int | None = None
+    """also each run's score: its mean step score over its last `window` steps (as the report's actual score)"""
 
 
 def scalars(run_dir: str, tags: tuple) -> dict:
@@ -50,6 +53,8 @@ def run_scalars(run_dir: str) -> dict:
 
 
 def main(args: Args) -> list:
+    if args.window is not None and args.window < 1:
+        raise SystemExit("update_stats.py: error: --window must be positive")
     if not os.path.isdir(args.results_dir):
         raise SystemExit(f"update_stats.py: error: no folder {args.results_dir}")
     rows = []
@@ -71,6 +76,11 @@ def main(args: Args) -> list:
                     meta = json.load(f)
                 break
         row = {"run": os.path.relpath(root, args.results_dir), "label": meta.get("label", "")}
+        if args.window:
+            curve = pd.read_csv(os.path.join(root, "evaluations.csv"))
+            last = curve["global_step"].iloc[-1]
+            row["score"] = float(curve.loc[curve["global_step"] > last - args.window, "return_mean"].mean())
+            row["last_step"] = int(last)
         for tag in args.tags:
             if isinstance(stats.get(tag), dict):
                 short = tag.split("/")[-1]

@@ -56,8 +56,10 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     assert "1 finished already, 0 to run" in again.stdout and "start:" not in again.stdout
     assert len(pd.read_csv(clone / "report.csv")) == 1
     # the update statistics come from run_summary.json where the events are not kept
-    stats = update_stats.main(update_stats.Args(str(clone), out=str(tmp_path / "stats.csv")))
+    stats = update_stats.main(update_stats.Args(str(clone), out=str(tmp_path / "stats.csv"), window=400))
     assert stats[0]["approx_kl_mean"] == kl["mean"]
+    curve = pd.read_csv(run_dir / "evaluations.csv")  # the score: the mean step score past step 600 - 400
+    assert stats[0]["score"] == curve["return_mean"].iloc[1:].mean() and stats[0]["last_step"] == 600
 
     # a suite whose command for the run has changed runs it again
     meta = read_json(clone / "Hopper-v4" / "ppo" / "seed1" / "run.json")
