@@ -4,7 +4,7 @@
 
 For each run (a folder with evaluations.csv and TensorBoard events, or the run_summary.json that the harness writes
 for the results store) and each tag: the mean over the whole run, and over its first and second halves of steps.
-Prints a markdown table and writes the CSV.
+Prints a markdown table of the means and writes the CSV (with the halves).
 """
 
 import csv
@@ -96,9 +96,10 @@ def main(args: Args) -> list:
         writer = csv.DictWriter(f, fields)
         writer.writeheader()
         writer.writerows(rows)
-    print("| " + " | ".join(fields) + " |\n|" + " --- |" * len(fields))
+    shown = [k for k in fields if not k.endswith(("_first_half", "_second_half"))]  # the CSV has the halves too
+    print("| " + " | ".join(shown) + " |\n|" + " --- |" * len(shown))
     for r in rows:
-        print("| " + " | ".join(f"{r[k]:.4g}" if isinstance(r.get(k), float) else str(r.get(k, "")) for k in fields)
+        print("| " + " | ".join(f"{r[k]:.4g}" if isinstance(r.get(k), float) else str(r.get(k, "")) for k in shown)
               + " |")
     print(f"-> {out}", file=sys.stderr)
     return rows
