@@ -78,6 +78,8 @@ def main(args: Args) -> list:
         row = {"run": os.path.relpath(root, args.results_dir), "label": meta.get("label", "")}
         if args.window:
             curve = pd.read_csv(os.path.join(root, "evaluations.csv"))
+            if curve.empty:  # a run that has not evaluated yet
+                continue
             last = curve["global_step"].iloc[-1]
             row["score"] = float(curve.loc[curve["global_step"] > last - args.window, "return_mean"].mean())
             row["last_step"] = int(last)
