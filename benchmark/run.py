@@ -29,8 +29,8 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import launch  # noqa: E402
 import report  # noqa: E402
+import store  # noqa: E402
 import suites  # noqa: E402
-import update_stats  # noqa: E402
 
 
 @dataclass
@@ -180,19 +180,6 @@ def remove_checkpoint(run: dict):
             pass
 
 
-def write_run_summary(run: dict, seconds: float):
-    """A finished run's run_summary.json: how long it took and the means of its TensorBoard scalars, so that the
-    results store (evaluations.csv, config.json, run.json and this file; docs/results-store.md) keeps them when
-    the events, the checkpoint and the model are left out of git."""
-    try:
-        scalars = update_stats.run_scalars(run["run_dir"])
-    except Exception as e:  # no or unreadable events: the summary says so, the run stays finished
-        scalars = {"error": f"{type(e).__name__}: {e}"}
-    atomic_json(os.path.join(run["run_dir"], "run_summary.json"), {
-        "seconds": round(seconds, 1), "steps": run["steps"], "sps": round(run["steps"] / max(seconds, 1e-9), 1),
-        "cpu": report.cpu_name(), "scalars": scalars})
-
-
 def disk_text(runs: list, states: dict, workers: int, keep: bool) -> str:
     """The plan's disk estimate: checkpoints dominate (replay buffers, at their largest once full)."""
     sizes = [run["checkpoint_bytes"] for run in runs]
@@ -235,7 +222,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
             counts["running"] -= 1
             counts["done" if code == 0 else "failed"] += 1
             if code == 0:
-                write_run_summary(run, time.time() - started[run["key"]])
+                store.write_run_summary(run["run_dir"], run["steps"], time.time() - started[run["key"]])
                 if not args.keep_checkpoints:
                     remove_checkpoint(run)
             cost_done += run["cost_s"]

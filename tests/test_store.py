@@ -12,6 +12,7 @@ from conftest import ROOT, read_json
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
+import store  # noqa: E402
 import update_stats  # noqa: E402
 
 STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json")
@@ -50,6 +51,11 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     # what a clone of the repository holds: the stored files alone, elsewhere on disk
     clone = tmp_path / "clone"
     (clone / "Hopper-v4" / "ppo" / "seed1").mkdir(parents=True)
+    # a run that finished without a run_summary.json (a harness of before) gets one from store.py
+    (run_dir / "run_summary.json").rename(tmp_path / "by_harness.json")
+    store.main(store.Args((str(done),)))
+    by_store, by_harness = read_json(run_dir / "run_summary.json"), read_json(tmp_path / "by_harness.json")
+    assert by_store["scalars"] == by_harness["scalars"] and 0 < by_store["seconds"] <= by_harness["seconds"]
     for name in STORED:
         shutil.copy(run_dir / name, clone / "Hopper-v4" / "ppo" / "seed1" / name)
     again = harness(*flags, "--results-dir", clone)

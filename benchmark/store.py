@@ -1,0 +1,86 @@
+"""The results store (docs/results-store.md): the small files of each finished harness run, for git.
+
+    python benchmark/store.py benchmark/results/ppo-arms            # list finished and unfinished runs
+    python benchmark/store.py benchmark/results/short --git-add      # and stage the finished runs' files
+
+A run is finished when its evaluations.csv reached the target steps its run.json names. Each finished run gets
+its run_summary.json (the harness writes it as the run ends; here it is written for runs that lack one, from
+their TensorBoard events), and --git-add stages its evaluations.csv, config.json, run.json and run_summary.json.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import report  # noqa: E402
+import update_stats  # noqa: E402
+
+STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json")
+
+
+@dataclass
+class Args:
+    results_dirs: tyro.conf.Positional[tuple[str, ...]]
+    """folders of harness runs (searched recursively)"""
+    git_add: bool = False
+    """stage the finished runs' small files with git add"""
+
+
+def write_run_summary(run_dir: str, steps: int, seconds: float | None = None):
+    """A finished run's run_summary.json: how long it took (the harness's measure, else the run's own wall time)
+    and the means of its TensorBoard scalars, which the store keeps when the events are left out of git."""
+    if seconds is None:
+        seconds = float(open(os.path.join(run_dir, "evaluations.csv")).read().split()[-1].split(",")[-1])
+    try:
+        scalars = update_stats.run_scalars(run_dir)
+    except Exception as e:  # no or unreadable events: the summary says so, the run stays finished
+        scalars = {"error": f"{type(e).__name__}: {e}"}
+    report.atomic_text(os.path.join(run_dir, "run_summary.json"), json.dumps({
+        "seconds": round(seconds, 1), "steps": steps, "sps": round(steps / max(seconds, 1e-9), 1),
+        "cpu": report.cpu_name(), "scalars": scalars}, indent=2))
+
+
+def finished_steps(run_dir: str) -> tuple:
+    """(the last evaluated step, the target steps) of a harness run; (None, None) if it is not one."""
+    try:
+        steps = int(report.read_json(os.path.join(run_dir, "run.json"))["steps"])
+        with open(os.path.join(run_dir, "evaluations.csv")) as f:
+            last = int(f.read().strip().splitlines()[-1].split(",")[0])
+        return last, steps
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        return None, None
+
+
+def main(args: Args) -> int:
+    finished, unfinished = [], []
+    for results_dir in args.results_dirs:
+        if not os.path.isdir(results_dir):
+            raise SystemExit(f"store.py: error: no folder {results_dir}")
+        for root, dirs, files in sorted(os.walk(results_dir)):
+            dirs.sort()
+            if "run.json" not in files:
+                continue
+            last, steps = finished_steps(root)
+            if last is None or last < steps:
+                unfinished.append(f"{root} (step {last} of {steps})")
+                continue
+            if "run_summary.json" not in files:
+                write_run_summary(root, steps)
+            finished.append(root)
+    print(f"{len(finished)} finished runs" + "".join(f"\n  {r}" for r in finished))
+    print(f"{len(unfinished)} unfinished runs, left out" + "".join(f"\n  {r}" for r in unfinished))
+    if args.git_add and finished:
+        paths = [os.path.join(r, name) for r in finished for name in STORED]
+        code = subprocess.run(["git", "add", "--", *paths]).returncode
+        if code:
+            raise SystemExit(f"store.py: error: git add exited {code}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args)))
