@@ -15,11 +15,14 @@ def default_target_dim(env) -> int:
     """How many leading entries of the next observation f_pred predicts: all but the trailing external contact
     forces, which the reference does not predict (the scripts' rule). env: a Gymnasium env, or a Stable-Baselines3
     VecEnv (its first env is read through its wrappers)."""
-    get_attr = getattr(env, "get_attr", None)
+    get_attr, has_attr = getattr(env, "get_attr", None), getattr(env, "has_attr", None)
 
     def attr(name):
         if get_attr is None:
             return getattr(env.unwrapped, name, None)
+        # Ask first: a SubprocVecEnv's worker dies on get_attr of a missing attribute (an EOFError out here)
+        if has_attr is not None and not has_attr(name):
+            return None
         try:
             return get_attr(name, [0])[0]
         except AttributeError:

@@ -15,12 +15,13 @@ import run_utils as ru
 
 pytest.importorskip("stable_baselines3")
 from stable_baselines3 import SAC, TD3  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.logger import configure  # noqa: E402
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
 from stable_baselines3.common.torch_layers import FlattenExtractor  # noqa: E402
-from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: E402
 
 import ofenet  # noqa: E402
 from ofenet.sb3 import OFESAC, OFETD3  # noqa: E402
@@ -99,6 +100,24 @@ def test_the_prediction_target_drops_the_contact_forces_as_the_scripts_do():
     assert model.policy.ofenet.f_pred.out_features == 27 and model.observation_space.shape == (111,)
     assert model.policy.actor.latent_pi[0].out_features == 64 and policy_kwargs == dict(net_arch=[64, 64])
 
+
+
+def test_a_subprocvecenv_of_tasks_without_an_observation_structure():
+    # v4 MuJoCo tasks and Pendulum have no observation_structure: a get_attr of it killed the worker (an EOFError)
+    for env_id, kwargs, expected in [("Pendulum-v1", {}, 3), ("Ant-v4", {"use_contact_forces": True}, 27),
+                                     ("Ant-v5", {}, 27)]:
+        vec_env = make_vec_env(env_id, n_envs=2, vec_env_cls=SubprocVecEnv, env_kwargs=kwargs)
+        try:
+            assert ofenet.default_target_dim(vec_env) == expected, env_id
+        finally:
+            vec_env.close()
+    vec_env = make_vec_env("Pendulum-v1", n_envs=2, vec_env_cls=SubprocVecEnv)
+    try:
+        model = OFESAC("MlpPolicy", vec_env, **TINY)
+        model.learn(104)  # 52 steps of both envs: the random phase, the pre-training, two updates
+        assert model.policy.ofenet.f_pred.out_features == 3 and model.ofe_pretrained and model._n_updates == 2
+    finally:
+        vec_env.close()
 
 @pytest.mark.parametrize("name", CLASSES)
 def test_an_rl_update_leaves_the_ofenet_untouched(name):
