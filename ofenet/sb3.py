@@ -17,6 +17,7 @@ auxiliary updates on those transitions. f_pred predicts the next observation les
 (default_target_dim). The replay buffer holds SB3's actions, rescaled to [-1, 1]: phi_oa reads those.
 """
 
+import inspect
 import time
 from typing import Any
 
@@ -31,6 +32,12 @@ from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
 from ofenet import OFENet, default_target_dim
+
+try:
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+    NSTEP_DEFAULT = inspect.signature(NStepReplayBuffer).parameters["n_steps"].default
+except ImportError:  # SB3 before 2.7
+    NStepReplayBuffer = None
 
 __all__ = ["OFESAC", "OFETD3", "OFESACPolicy", "OFETD3Policy", "ZoExtractor", "OFECritic", "OFE_KWARGS"]
 
@@ -154,6 +161,15 @@ class OFEAlgorithmMixin:
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError(f"{name}: n-step replay puts next_observations n steps ahead; the auxiliary task "
                              "predicts the next observation, so n_steps must be 1")
+        # SB3's n_steps argument fills in an NStepReplayBuffer; the class can also be passed itself
+        buffer_class, buffer_kwargs = kwargs.get("replay_buffer_class"), kwargs.get("replay_buffer_kwargs") or {}
+        if NStepReplayBuffer is not None and isinstance(buffer_class, type) and issubclass(buffer_class,
+                                                                                            NStepReplayBuffer):
+            n = buffer_kwargs.get("n_steps", NSTEP_DEFAULT)
+            if n != 1:
+                raise ValueError(f"{name}: {buffer_class.__name__} with n_steps={n} puts next_observations {n} steps "
+                                 "ahead, and the auxiliary task predicts the next observation: use SB3's default "
+                                 "ReplayBuffer (or n_steps=1 in replay_buffer_kwargs)")
         if not (isinstance(pretrain_steps, int) and pretrain_steps >= 0):
             raise ValueError(f"{name}: ofe_pretrain_steps must be an int >= 0, not {pretrain_steps!r}")
         if not (isinstance(batch_size, int) and batch_size >= 2):  # BatchNorm needs two samples in training mode

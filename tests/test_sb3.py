@@ -15,6 +15,7 @@ import run_utils as ru
 
 pytest.importorskip("stable_baselines3")
 from stable_baselines3 import SAC, TD3  # noqa: E402
+from stable_baselines3.common.buffers import NStepReplayBuffer  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.logger import configure  # noqa: E402
@@ -218,6 +219,9 @@ BAD = [
     (dict(env="CartPole-v1"), r"continuous actions \(a Box action space\), not Discrete\(2\)"),
     (dict(ofe_batch_size=1), r"ofe_batch_size must be an int >= 2"),
     (dict(n_steps=3), r"n_steps must be 1"),
+    (dict(replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=5, gamma=0.99)),
+     r"NStepReplayBuffer with n_steps=5 puts next_observations 5 steps ahead.*use SB3's default ReplayBuffer"),
+    (dict(replay_buffer_class=NStepReplayBuffer), r"NStepReplayBuffer with n_steps=3 puts"),  # its default
     (dict(policy_kwargs=dict(features_extractor_class=FlattenExtractor)), r"pass ofe_kwargs to OFE(SAC|TD3) itself"),
     (dict(policy="CnnPolicy"), r"policy must be 'MlpPolicy'"),
 ]
@@ -233,6 +237,14 @@ def test_bad_settings_give_one_clear_error(name, kwargs, message):
     assert str(e.value).startswith(f"{name}: ") and e.value.__cause__ is None
     assert e.value.__context__ is None or e.value.__suppress_context__
 
+
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_settings_near_the_refusals_are_accepted(name):
+    env = gym.make("Hopper-v4")
+    # a one-step NStepReplayBuffer stores the next observation itself
+    model = make(name, env, replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=1), **TINY)
+    assert isinstance(model.replay_buffer, NStepReplayBuffer) and model.replay_buffer.n_steps == 1
 
 def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
