@@ -131,7 +131,8 @@ class OFEAlgorithmMixin:
                  ofe_lr: float = 3e-4, ofe_batch_size: int = 256, learning_starts: int = 10_000,
                  _init_setup_model: bool = True, **kwargs):
         env = maybe_make_env(env, kwargs.get("verbose", 0))
-        ofe_kwargs = self._check_ofe_args(policy, env, ofe_kwargs, ofe_pretrain_steps, ofe_lr, ofe_batch_size, kwargs)
+        ofe_kwargs = self._check_ofe_args(policy, env, ofe_kwargs, ofe_pretrain_steps, ofe_lr, ofe_batch_size,
+                                          learning_starts, kwargs)
         kwargs["policy_kwargs"] = dict(kwargs.get("policy_kwargs") or {})  # ours to extend, not the caller's dict
         super().__init__(policy, env, learning_starts=learning_starts, _init_setup_model=False, **kwargs)
         self.ofe_kwargs, self.ofe_pretrain_steps = ofe_kwargs, ofe_pretrain_steps
@@ -144,7 +145,8 @@ class OFEAlgorithmMixin:
             self._setup_model()
 
     @classmethod
-    def _check_ofe_args(cls, policy, env, ofe_kwargs, pretrain_steps, lr, batch_size, kwargs) -> dict:
+    def _check_ofe_args(cls, policy, env, ofe_kwargs, pretrain_steps, lr, batch_size, learning_starts,
+                        kwargs) -> dict:
         """Every mistake in the OFENet's settings as one ValueError, before anything is built."""
         name, ofe_kwargs = cls.__name__, dict(ofe_kwargs or {})
         unknown = sorted(set(ofe_kwargs) - set(OFE_KWARGS))
@@ -174,6 +176,12 @@ class OFEAlgorithmMixin:
             raise ValueError(f"{name}: ofe_pretrain_steps must be an int >= 0, not {pretrain_steps!r}")
         if not (isinstance(batch_size, int) and batch_size >= 2):  # BatchNorm needs two samples in training mode
             raise ValueError(f"{name}: ofe_batch_size must be an int >= 2, not {batch_size!r}")
+        # Pre-training samples its minibatches from the learning_starts random transitions: with fewer than a batch
+        # of them (learning_starts=0: one) BatchNorm's running variance decays toward 0 over the pre-training
+        if pretrain_steps and not (isinstance(learning_starts, int) and learning_starts >= batch_size):
+            raise ValueError(f"{name}: learning_starts ({learning_starts!r}) must be at least ofe_batch_size "
+                             f"({batch_size}) when ofe_pretrain_steps > 0: the pre-training needs a batch of "
+                             "random transitions; raise learning_starts (the paper's 10,000)")
         if not lr > 0:
             raise ValueError(f"{name}: ofe_lr must be positive, not {lr!r}")
         if env is None:
@@ -242,7 +250,7 @@ class OFEAlgorithmMixin:
         return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        if not self.ofe_pretrained:  # learning_starts=0: training starts before the policy could act on stored data
+        if not self.ofe_pretrained:  # train() called before the policy first acted (learning_starts=0, or by hand)
             self.pretrain_ofenet()
         aux_losses = [self.aux_update() for _ in range(gradient_steps)]  # Algorithm 1: the OFENet before the agent
         self.logger.record("train/aux_loss", th.stack(aux_losses).mean().item())
@@ -261,7 +269,8 @@ class OFESAC(OFEAlgorithmMixin, SAC):
     :param ofe_pretrain_steps: auxiliary updates on the random-phase transitions before the policy first acts
     :param ofe_lr: learning rate of the OFENet's Adam
     :param ofe_batch_size: minibatch of each auxiliary update
-    :param learning_starts: steps of uniformly random actions (the paper's 10,000; SB3's SAC has 100)
+    :param learning_starts: steps of uniformly random actions (the paper's 10,000; SB3's SAC has 100); at least
+        ofe_batch_size when ofe_pretrain_steps > 0
     Every other argument is SAC's.
     """
 

@@ -219,6 +219,8 @@ BAD = [
     (dict(env="CartPole-v1"), r"continuous actions \(a Box action space\), not Discrete\(2\)"),
     (dict(ofe_batch_size=1), r"ofe_batch_size must be an int >= 2"),
     (dict(n_steps=3), r"n_steps must be 1"),
+    (dict(learning_starts=0), r"learning_starts \(0\) must be at least ofe_batch_size \(256\) when ofe_pretrain"),
+    (dict(learning_starts=100, ofe_batch_size=128), r"learning_starts \(100\) must be at least ofe_batch_size \(128"),
     (dict(replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=5, gamma=0.99)),
      r"NStepReplayBuffer with n_steps=5 puts next_observations 5 steps ahead.*use SB3's default ReplayBuffer"),
     (dict(replay_buffer_class=NStepReplayBuffer), r"NStepReplayBuffer with n_steps=3 puts"),  # its default
@@ -245,6 +247,13 @@ def test_settings_near_the_refusals_are_accepted(name):
     # a one-step NStepReplayBuffer stores the next observation itself
     model = make(name, env, replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=1), **TINY)
     assert isinstance(model.replay_buffer, NStepReplayBuffer) and model.replay_buffer.n_steps == 1
+    # learning_starts=0 without pre-training, and one batch of random transitions before it, as SB3 allows
+    model = make(name, env, **{**TINY, "learning_starts": 0, "ofe_pretrain_steps": 0})
+    model.learn(3)
+    assert model._n_updates == 3 and model.ofe_pretrain_info is None
+    model = make(name, env, **{**TINY, "learning_starts": TINY["ofe_batch_size"]})
+    model.learn(TINY["ofe_batch_size"] + 1)
+    assert model.ofe_pretrain_info["transitions"] == TINY["ofe_batch_size"] and model._n_updates == 1
 
 def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
