@@ -234,7 +234,8 @@ class OFEAlgorithmMixin:
             return
         t0 = time.time()
         losses = th.stack([self.aux_update() for _ in range(self.ofe_pretrain_steps)]).cpu()
-        self.ofe_pretrain_info = {"updates": self.ofe_pretrain_steps, "transitions": self.replay_buffer.size(),
+        transitions = self.replay_buffer.size() * self.replay_buffer.n_envs  # a row holds one transition of each env
+        self.ofe_pretrain_info = {"updates": self.ofe_pretrain_steps, "transitions": transitions,
                                   "aux_loss_first": losses[0].item(), "aux_loss_last": losses[-1].item(),
                                   "seconds": time.time() - t0}
         self.logger.record("train/pretrain_aux_loss", losses[-1].item())

@@ -164,6 +164,13 @@ def test_the_aux_loss_falls_on_real_transitions(random_transitions):
     assert after < 0.3 * before and after < 0.5 * target_var, (before, after, target_var)  # 23.2 -> 4.3 here
 
 
+
+def test_the_pretraining_summary_counts_the_transitions_of_every_env(capsys):
+    model = OFESAC("MlpPolicy", make_vec_env("Hopper-v4", n_envs=4), verbose=1, **TINY)
+    model.learn(104)  # 25 steps of 4 envs: 100 random transitions in 25 replay rows, then one step of the policy
+    assert model.replay_buffer.size() == 26 and model.ofe_pretrain_info["transitions"] == 100
+    assert f"{TINY['ofe_pretrain_steps']} updates on 100 transitions" in capsys.readouterr().out
+
 @pytest.fixture(scope="module", params=[("OFESAC", {}), ("OFESAC", dict(train_freq=2, gradient_steps=2)),
                                         ("OFETD3", {})], ids=["OFESAC", "OFESAC-2-steps", "OFETD3"])
 def trained(request, tmp_path_factory):
