@@ -18,7 +18,9 @@ auxiliary updates on those transitions. f_pred predicts the next observation les
 """
 
 import inspect
+import numbers
 import time
+from collections.abc import Callable
 from typing import Any
 
 import torch as th
@@ -128,8 +130,8 @@ class OFEAlgorithmMixin:
     ofe_policy: type
 
     def __init__(self, policy, env, *, ofe_kwargs: dict | None = None, ofe_pretrain_steps: int = 10_000,
-                 ofe_lr: float = 3e-4, ofe_batch_size: int = 256, learning_starts: int = 10_000,
-                 _init_setup_model: bool = True, **kwargs):
+                 ofe_lr: float | Callable[[float], float] = 3e-4, ofe_batch_size: int = 256,
+                 learning_starts: int = 10_000, _init_setup_model: bool = True, **kwargs):
         env = maybe_make_env(env, kwargs.get("verbose", 0))
         ofe_kwargs = self._check_ofe_args(policy, env, ofe_kwargs, ofe_pretrain_steps, ofe_lr, ofe_batch_size,
                                           learning_starts, kwargs)
@@ -182,8 +184,11 @@ class OFEAlgorithmMixin:
             raise ValueError(f"{name}: learning_starts ({learning_starts!r}) must be at least ofe_batch_size "
                              f"({batch_size}) when ofe_pretrain_steps > 0: the pre-training needs a batch of "
                              "random transitions; raise learning_starts (the paper's 10,000)")
-        if not lr > 0:
-            raise ValueError(f"{name}: ofe_lr must be positive, not {lr!r}")
+        lr_start = lr(1.0) if callable(lr) else lr  # an SB3 schedule: progress remaining (1 -> 0) to a rate
+        if not (isinstance(lr_start, numbers.Real) and lr_start > 0):
+            start = f" (which gives {lr_start!r} at progress remaining 1)" if callable(lr) else ""
+            raise ValueError(f"{name}: ofe_lr must be a positive number or an SB3 schedule positive at the start, "
+                             f"not {lr!r}{start}")
         if env is None:
             return ofe_kwargs
         if not isinstance(env.action_space, spaces.Box):
@@ -206,11 +211,21 @@ class OFEAlgorithmMixin:
         super()._setup_model()
         # Its own Adam (paper sec. 4): the RL optimisers do not hold its parameters. Fused (one kernel for all its
         # tensors, as in the scripts: a fifth faster on a CPU here) where the device and torch have it.
-        params = list(self.policy.ofenet.parameters())
+        params, lr = list(self.policy.ofenet.parameters()), self.ofe_lr_at(1.0)  # as SB3 builds its optimisers
         try:
-            self.ofe_optimizer = th.optim.Adam(params, lr=self.ofe_lr, fused=True)
+            self.ofe_optimizer = th.optim.Adam(params, lr=lr, fused=True)
         except RuntimeError:
-            self.ofe_optimizer = th.optim.Adam(params, lr=self.ofe_lr)
+            self.ofe_optimizer = th.optim.Adam(params, lr=lr)
+
+    def ofe_lr_at(self, progress_remaining: float) -> float:
+        """The OFENet's learning rate at this progress remaining (1 at the start of learn(), 0 at its end)."""
+        return float(self.ofe_lr(progress_remaining)) if callable(self.ofe_lr) else float(self.ofe_lr)
+
+    def _update_ofe_learning_rate(self) -> None:
+        # As SB3's _update_learning_rate does for the agent's optimisers, at each train() call
+        for group in self.ofe_optimizer.param_groups:
+            group["lr"] = self.ofe_lr_at(self._current_progress_remaining)
+        self.logger.record("train/ofe_learning_rate", self.ofe_optimizer.param_groups[0]["lr"])
 
     def aux_update(self) -> th.Tensor:
         """One step on the auxiliary loss, on a minibatch of its own; returns the loss (a tensor)."""
@@ -232,6 +247,7 @@ class OFEAlgorithmMixin:
         self.ofe_pretrained = True
         if not self.ofe_pretrain_steps:
             return
+        self._update_ofe_learning_rate()
         t0 = time.time()
         losses = th.stack([self.aux_update() for _ in range(self.ofe_pretrain_steps)]).cpu()
         transitions = self.replay_buffer.size() * self.replay_buffer.n_envs  # a row holds one transition of each env
@@ -253,6 +269,7 @@ class OFEAlgorithmMixin:
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         if not self.ofe_pretrained:  # train() called before the policy first acted (learning_starts=0, or by hand)
             self.pretrain_ofenet()
+        self._update_ofe_learning_rate()
         aux_losses = [self.aux_update() for _ in range(gradient_steps)]  # Algorithm 1: the OFENet before the agent
         self.logger.record("train/aux_loss", th.stack(aux_losses).mean().item())
         super().train(gradient_steps, batch_size)
@@ -268,7 +285,8 @@ class OFESAC(OFEAlgorithmMixin, SAC):
     :param ofe_kwargs: the OFENet's settings: num_layers (6; the paper: 8 for HalfCheetah and Humanoid), total_units
         (240), activation ("swish"), block ("densenet"), batchnorm (True), target_dim (default_target_dim(env))
     :param ofe_pretrain_steps: auxiliary updates on the random-phase transitions before the policy first acts
-    :param ofe_lr: learning rate of the OFENet's Adam
+    :param ofe_lr: learning rate of the OFENet's Adam: a number, or an SB3 schedule (a callable of the progress
+        remaining, 1 -> 0) as for learning_rate
     :param ofe_batch_size: minibatch of each auxiliary update
     :param learning_starts: steps of uniformly random actions (the paper's 10,000; SB3's SAC has 100); at least
         ofe_batch_size when ofe_pretrain_steps > 0

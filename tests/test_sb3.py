@@ -171,6 +171,21 @@ def test_the_pretraining_summary_counts_the_transitions_of_every_env(capsys):
     assert model.replay_buffer.size() == 26 and model.ofe_pretrain_info["transitions"] == 100
     assert f"{TINY['ofe_pretrain_steps']} updates on 100 transitions" in capsys.readouterr().out
 
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_ofe_lr_takes_an_sb3_schedule(name, tmp_path):
+    schedule = lambda progress_remaining: 1e-4 + 1e-3 * progress_remaining
+    model = make(name, gym.make("Hopper-v4"), learning_rate=schedule, ofe_lr=schedule, **TINY)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(300, log_interval=1)
+    # the OFENet's Adam follows its schedule at every train() call, as the agent's optimisers follow theirs
+    rows = [r for r in read_csv(tmp_path / "progress.csv") if r.get("train/ofe_learning_rate")]
+    rates = [(float(r["train/ofe_learning_rate"]), float(r["train/learning_rate"])) for r in rows]
+    assert len({ofe for ofe, _ in rates}) >= 3 and all(ofe == pytest.approx(rl) for ofe, rl in rates)
+    assert model.ofe_optimizer.param_groups[0]["lr"] == pytest.approx(schedule(0.0))  # the last call: progress 0
+    model.save(tmp_path / "model")
+    assert CLASSES[name][0].load(tmp_path / "model").ofe_lr_at(0.5) == pytest.approx(schedule(0.5))
+
 @pytest.fixture(scope="module", params=[("OFESAC", {}), ("OFESAC", dict(train_freq=2, gradient_steps=2)),
                                         ("OFETD3", {})], ids=["OFESAC", "OFESAC-2-steps", "OFETD3"])
 def trained(request, tmp_path_factory):
@@ -225,6 +240,9 @@ BAD = [
     (dict(ofe_kwargs=dict(target_dim=0)), r"target_dim must be at least 1"),
     (dict(env="CartPole-v1"), r"continuous actions \(a Box action space\), not Discrete\(2\)"),
     (dict(ofe_batch_size=1), r"ofe_batch_size must be an int >= 2"),
+    (dict(ofe_lr=0.0), r"ofe_lr must be a positive number or an SB3 schedule"),
+    (dict(ofe_lr=lambda progress_remaining: -progress_remaining),
+     r"ofe_lr must be .* \(which gives -1.0 at progress remaining 1\)"),
     (dict(n_steps=3), r"n_steps must be 1"),
     (dict(learning_starts=0), r"learning_starts \(0\) must be at least ofe_batch_size \(256\) when ofe_pretrain"),
     (dict(learning_starts=100, ofe_batch_size=128), r"learning_starts \(100\) must be at least ofe_batch_size \(128"),
