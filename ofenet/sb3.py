@@ -46,6 +46,7 @@ __all__ = ["OFESAC", "OFETD3", "OFESACPolicy", "OFETD3Policy", "ZoExtractor", "O
 # What ofe_kwargs may set: the OFENet's own arguments less those the env fixes (obs_dim, act_dim) and the action
 # branch, which SAC's and TD3's critics need.
 OFE_KWARGS = ("num_layers", "total_units", "activation", "block", "batchnorm", "target_dim")
+LEARNING_STARTS = 10_000  # the paper's random phase (SB3's SAC and TD3: 100)
 
 
 class ZoExtractor(BaseFeaturesExtractor):
@@ -128,11 +129,31 @@ class OFEAlgorithmMixin:
     """What OFESAC and OFETD3 add to SB3's SAC and TD3: the auxiliary updates and the pre-training."""
 
     ofe_policy: type
+    _sb3_signature: inspect.Signature
 
-    def __init__(self, policy, env, *, ofe_kwargs: dict | None = None, ofe_pretrain_steps: int = 10_000,
-                 ofe_lr: float | Callable[[float], float] = 3e-4, ofe_batch_size: int = 256,
-                 learning_starts: int = 10_000, _init_setup_model: bool = True, **kwargs):
-        env = maybe_make_env(env, kwargs.get("verbose", 0))
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # SB3's arguments in SB3's order, positional as in SAC("MlpPolicy", env, 1e-3), with the paper's
+        # learning_starts; the OFE ones after them, keyword-only
+        sb3_init = super().__init__  # SAC.__init__ or TD3.__init__, next in the MRO
+        params = [p.replace(default=LEARNING_STARTS) if p.name == "learning_starts" else p
+                  for p in list(inspect.signature(sb3_init).parameters.values())[1:]]  # less self
+        cls._sb3_signature, cls._sb3_name = inspect.Signature(params), sb3_init.__qualname__.split(".")[0]
+        ofe = [p for p in inspect.signature(OFEAlgorithmMixin.__init__).parameters.values() if p.kind is p.KEYWORD_ONLY]
+        # what help() and inspect show; a subclass with an __init__ of its own gets its own
+        cls.__signature__ = None if "__init__" in cls.__dict__ else inspect.Signature(params + ofe)
+
+    def __init__(self, policy, env, *args, ofe_kwargs: dict | None = None, ofe_pretrain_steps: int = 10_000,
+                 ofe_lr: float | Callable[[float], float] = 3e-4, ofe_batch_size: int = 256, **kwargs):
+        name = type(self).__name__
+        try:
+            kwargs = self._sb3_signature.bind(policy, env, *args, **kwargs).arguments
+        except TypeError as e:
+            raise TypeError(f"{name}: {e}; its positional arguments are {self._sb3_name}'s, in {self._sb3_name}'s "
+                            "order, and the OFE arguments are keyword-only") from None
+        policy, env = kwargs.pop("policy"), maybe_make_env(kwargs.pop("env"), kwargs.get("verbose", 0))
+        learning_starts = kwargs.pop("learning_starts", LEARNING_STARTS)
+        _init_setup_model = kwargs.pop("_init_setup_model", True)
         ofe_kwargs = self._check_ofe_args(policy, env, ofe_kwargs, ofe_pretrain_steps, ofe_lr, ofe_batch_size,
                                           learning_starts, kwargs)
         kwargs["policy_kwargs"] = dict(kwargs.get("policy_kwargs") or {})  # ours to extend, not the caller's dict
@@ -290,7 +311,8 @@ class OFESAC(OFEAlgorithmMixin, SAC):
     :param ofe_batch_size: minibatch of each auxiliary update
     :param learning_starts: steps of uniformly random actions (the paper's 10,000; SB3's SAC has 100); at least
         ofe_batch_size when ofe_pretrain_steps > 0
-    Every other argument is SAC's.
+    Every other argument is SAC's. SAC's arguments may be positional, in SAC's order (OFESAC("MlpPolicy", env, 1e-3));
+    the OFE arguments (ofe_*) are keyword-only.
     """
 
     policy_aliases = {"MlpPolicy": OFESACPolicy}
@@ -302,7 +324,8 @@ class OFESAC(OFEAlgorithmMixin, SAC):
 
 
 class OFETD3(OFEAlgorithmMixin, TD3):
-    """SB3's TD3 on OFENet features (td3_ofe.py's semantics). Arguments as OFESAC's; every other one is TD3's.
+    """SB3's TD3 on OFENet features (td3_ofe.py's semantics). Arguments as OFESAC's; every other one is TD3's,
+    positional in TD3's order as with TD3.
     As with TD3, pass an action_noise to explore; the paper's:
     NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)).
     """

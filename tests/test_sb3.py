@@ -1,5 +1,6 @@
 """ofenet.sb3: OFESAC and OFETD3 through Stable-Baselines3's own API, with sac_ofe.py's semantics."""
 
+import inspect
 import math
 import os
 import subprocess
@@ -279,6 +280,35 @@ def test_settings_near_the_refusals_are_accepted(name):
     model = make(name, env, **{**TINY, "learning_starts": TINY["ofe_batch_size"]})
     model.learn(TINY["ofe_batch_size"] + 1)
     assert model.ofe_pretrain_info["transitions"] == TINY["ofe_batch_size"] and model._n_updates == 1
+
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_sb3s_arguments_are_positional_in_sb3s_order(name):
+    cls, sb3_cls = CLASSES[name]
+    env = gym.make("Hopper-v4")
+    # learning_rate, buffer_size, learning_starts, batch_size, tau, gamma, train_freq, gradient_steps
+    positional = (1e-4, 5_000, 300, 64, 0.01, 0.95, 2, 3)
+    model, reference = cls("MlpPolicy", env, *positional), sb3_cls("MlpPolicy", env, *positional)
+    attrs = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "gradient_steps")
+    assert [getattr(model, a) for a in attrs] == [getattr(reference, a) for a in attrs] == list(positional[:6]) + [3]
+    assert model.train_freq == reference.train_freq and model.train_freq.frequency == 2
+    assert cls("MlpPolicy", env).learning_starts == 10_000  # the paper's random phase unless one is passed
+
+    # inspect and help() show SB3's arguments in SB3's order, then the OFE ones, keyword-only
+    sig, sb3_sig = inspect.signature(cls), inspect.signature(sb3_cls)
+    assert list(sig.parameters)[: len(sb3_sig.parameters)] == list(sb3_sig.parameters)
+    ofe = [p for p in sig.parameters.values() if p.kind is p.KEYWORD_ONLY]
+    assert [p.name for p in ofe] == ["ofe_kwargs", "ofe_pretrain_steps", "ofe_lr", "ofe_batch_size"]
+    assert sig.parameters["learning_starts"].default == 10_000
+
+    # positional arguments meet the same refusals (n_steps is the 15th of SB3's)
+    assert list(sb3_sig.parameters).index("n_steps") == 14
+    with pytest.raises(ValueError, match="n_steps must be 1"):
+        cls("MlpPolicy", env, 3e-4, 1_000_000, 10_000, 256, 0.005, 0.99, 1, 1, None, None, None, False, 3)
+    with pytest.raises(TypeError, match=f"{name}: too many positional arguments.*keyword-only"):
+        cls("MlpPolicy", env, *[p.default for p in sb3_sig.parameters.values()][2:], {})
+    with pytest.raises(TypeError, match=f"{name}: multiple values for argument 'learning_rate'"):
+        cls("MlpPolicy", env, 1e-3, learning_rate=1e-3)
 
 def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
