@@ -310,23 +310,54 @@ def test_sb3s_arguments_are_positional_in_sb3s_order(name):
     with pytest.raises(TypeError, match=f"{name}: multiple values for argument 'learning_rate'"):
         cls("MlpPolicy", env, 1e-3, learning_rate=1e-3)
 
+def run_check(output, **flags):
+    """benchmark/sb3_check.py at a tiny budget on Hopper-v4; flags override its arguments."""
+    flags = {"env_id": "Hopper-v4", "total_timesteps": 300, "learning_starts": 100, "ofe_pretrain_steps": 20,
+             "batch_size": 64, "ofe_batch_size": 64, "eval_frequency": 150, "eval_episodes": 2, "output": output,
+             **flags}
+    args = [a for k, v in flags.items() for a in ("--" + k.replace("_", "-"), *map(str, v if isinstance(v, tuple)
+                                                                                          else (v,)))]
+    return subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600,
+                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+
+
 def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
 
     test_style.test_every_args_field_has_a_docstring("benchmark/sb3_check.py")
-    args = ["--env-id", "Hopper-v4", "--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps",
-            "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2",
-            "--output", str(tmp_path)]
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600,
-                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+    proc = run_check(tmp_path, sac_seeds=(1,), td3_seeds=(1,))
     assert proc.returncode == 0, proc.stderr[-3000:]
-    results = {r["algo"]: r for r in read_json(tmp_path / "sb3_check.json")["results"]}
-    assert set(results) == {"OFESAC", "SAC"} and all(r["updates"] == 200 for r in results.values())
-    assert results["OFESAC"]["pretrain"]["updates"] == 20 and results["SAC"]["pretrain_seconds"] is None
+    runs = [("OFESAC", 1), ("SAC", 1), ("OFETD3", 1), ("TD3", 1)]
+    results = {(r["algo"], r["seed"]): r for r in read_json(tmp_path / "sb3_check.json")["results"]}
+    assert list(results) == runs and all(r["updates"] == 200 for r in results.values())
+    assert all(results[(a, 1)]["pretrain"]["updates"] == 20 for a in ("OFESAC", "OFETD3"))
+    assert results[("SAC", 1)]["pretrain_seconds"] is None and results[("TD3", 1)]["pretrain_seconds"] is None
     assert all(r["sps_learning"] > 0 and math.isfinite(r["final_return"]) for r in results.values())
     rows = read_csv(tmp_path / "sb3_check.csv")
-    assert [(r["algo"], int(r["global_step"])) for r in rows] == [(a, s) for a in ("OFESAC", "SAC") for s in (150, 300)]
+    assert [(r["algo"], int(r["seed"]), int(r["global_step"])) for r in rows] == [
+        (a, s, step) for a, s in runs for step in (150, 300)]
     table = (tmp_path / "sb3_check.md").read_text()
-    assert "| OFESAC |" in table and "| SAC |" in table
+    assert "| step | OFESAC s1 | SAC s1 | OFETD3 s1 | TD3 s1 |" in table
+    assert "| 300 | " in table and "| learning SPS | " in table
     assert table.split("\n\n", 1)[1] in proc.stdout  # the table it printed
+    run_dir = lambda algo, seed: tmp_path / "runs" / f"{algo}__seed{seed}"
+    assert all((run_dir(a, s) / "summary.json").exists() and (run_dir(a, s) / "evaluations.csv").exists()
+               for a, s in runs)
+
+    # Interrupted in SAC seed 1 (no summary yet): a rerun redoes it, skips the finished runs, adds the new ones
+    finished = (run_dir("OFETD3", 1) / "summary.json").stat().st_mtime_ns
+    (run_dir("SAC", 1) / "summary.json").unlink()
+    proc = run_check(tmp_path, algos=("SAC", "OFETD3"), sac_seeds=(1, 2), td3_seeds=(1,))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "OFETD3 seed 1: finished earlier, skipped" in proc.stdout and "OFETD3 seed 1 step" not in proc.stdout
+    assert "SAC seed 1 step 300" in proc.stdout and "SAC seed 2 step 300" in proc.stdout
+    assert (run_dir("OFETD3", 1) / "summary.json").stat().st_mtime_ns == finished
+    results = [(r["algo"], r["seed"]) for r in read_json(tmp_path / "sb3_check.json")["results"]]
+    assert results == [("SAC", 1), ("OFETD3", 1), ("SAC", 2)]
+    assert "| step | SAC s1 | SAC s2 | OFETD3 s1 |" in (tmp_path / "sb3_check.md").read_text()
+
+    # Finished runs made with other settings are not mixed in: one line, before anything trains
+    proc = run_check(tmp_path, algos=("SAC", "TD3"), sac_seeds=(0,), td3_seeds=(1,), eval_episodes=3)
+    assert proc.returncode != 0 and "SAC seed 0 step" not in proc.stdout  # SAC seed 0 would come first
+    assert "TD3__seed1/summary.json was made with other settings: eval_episodes 2 (now 3)" in proc.stderr
