@@ -17,7 +17,10 @@ auxiliary updates on those transitions. f_pred predicts the next observation les
 (default_target_dim). The replay buffer holds SB3's actions, rescaled to [-1, 1]: phi_oa reads those.
 """
 
+import inspect
+import numbers
 import time
+from collections.abc import Callable
 from typing import Any
 
 import torch as th
@@ -32,11 +35,18 @@ from stable_baselines3.td3.policies import TD3Policy
 
 from ofenet import OFENet, default_target_dim
 
+try:
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+    NSTEP_DEFAULT = inspect.signature(NStepReplayBuffer).parameters["n_steps"].default
+except ImportError:  # SB3 before 2.7
+    NStepReplayBuffer = None
+
 __all__ = ["OFESAC", "OFETD3", "OFESACPolicy", "OFETD3Policy", "ZoExtractor", "OFECritic", "OFE_KWARGS"]
 
 # What ofe_kwargs may set: the OFENet's own arguments less those the env fixes (obs_dim, act_dim) and the action
 # branch, which SAC's and TD3's critics need.
 OFE_KWARGS = ("num_layers", "total_units", "activation", "block", "batchnorm", "target_dim")
+LEARNING_STARTS = 10_000  # the paper's random phase (SB3's SAC and TD3: 100)
 
 
 class ZoExtractor(BaseFeaturesExtractor):
@@ -119,12 +129,33 @@ class OFEAlgorithmMixin:
     """What OFESAC and OFETD3 add to SB3's SAC and TD3: the auxiliary updates and the pre-training."""
 
     ofe_policy: type
+    _sb3_signature: inspect.Signature
 
-    def __init__(self, policy, env, *, ofe_kwargs: dict | None = None, ofe_pretrain_steps: int = 10_000,
-                 ofe_lr: float = 3e-4, ofe_batch_size: int = 256, learning_starts: int = 10_000,
-                 _init_setup_model: bool = True, **kwargs):
-        env = maybe_make_env(env, kwargs.get("verbose", 0))
-        ofe_kwargs = self._check_ofe_args(policy, env, ofe_kwargs, ofe_pretrain_steps, ofe_lr, ofe_batch_size, kwargs)
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # SB3's arguments in SB3's order, positional as in SAC("MlpPolicy", env, 1e-3), with the paper's
+        # learning_starts; the OFE ones after them, keyword-only
+        sb3_init = super().__init__  # SAC.__init__ or TD3.__init__, next in the MRO
+        params = [p.replace(default=LEARNING_STARTS) if p.name == "learning_starts" else p
+                  for p in list(inspect.signature(sb3_init).parameters.values())[1:]]  # less self
+        cls._sb3_signature, cls._sb3_name = inspect.Signature(params), sb3_init.__qualname__.split(".")[0]
+        ofe = [p for p in inspect.signature(OFEAlgorithmMixin.__init__).parameters.values() if p.kind is p.KEYWORD_ONLY]
+        # what help() and inspect show; a subclass with an __init__ of its own gets its own
+        cls.__signature__ = None if "__init__" in cls.__dict__ else inspect.Signature(params + ofe)
+
+    def __init__(self, policy, env, *args, ofe_kwargs: dict | None = None, ofe_pretrain_steps: int = 10_000,
+                 ofe_lr: float | Callable[[float], float] = 3e-4, ofe_batch_size: int = 256, **kwargs):
+        name = type(self).__name__
+        try:
+            kwargs = self._sb3_signature.bind(policy, env, *args, **kwargs).arguments
+        except TypeError as e:
+            raise TypeError(f"{name}: {e}; its positional arguments are {self._sb3_name}'s, in {self._sb3_name}'s "
+                            "order, and the OFE arguments are keyword-only") from None
+        policy, env = kwargs.pop("policy"), maybe_make_env(kwargs.pop("env"), kwargs.get("verbose", 0))
+        learning_starts = kwargs.pop("learning_starts", LEARNING_STARTS)
+        _init_setup_model = kwargs.pop("_init_setup_model", True)
+        ofe_kwargs = self._check_ofe_args(policy, env, ofe_kwargs, ofe_pretrain_steps, ofe_lr, ofe_batch_size,
+                                          learning_starts, kwargs)
         kwargs["policy_kwargs"] = dict(kwargs.get("policy_kwargs") or {})  # ours to extend, not the caller's dict
         super().__init__(policy, env, learning_starts=learning_starts, _init_setup_model=False, **kwargs)
         self.ofe_kwargs, self.ofe_pretrain_steps = ofe_kwargs, ofe_pretrain_steps
@@ -137,7 +168,8 @@ class OFEAlgorithmMixin:
             self._setup_model()
 
     @classmethod
-    def _check_ofe_args(cls, policy, env, ofe_kwargs, pretrain_steps, lr, batch_size, kwargs) -> dict:
+    def _check_ofe_args(cls, policy, env, ofe_kwargs, pretrain_steps, lr, batch_size, learning_starts,
+                        kwargs) -> dict:
         """Every mistake in the OFENet's settings as one ValueError, before anything is built."""
         name, ofe_kwargs = cls.__name__, dict(ofe_kwargs or {})
         unknown = sorted(set(ofe_kwargs) - set(OFE_KWARGS))
@@ -154,12 +186,30 @@ class OFEAlgorithmMixin:
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError(f"{name}: n-step replay puts next_observations n steps ahead; the auxiliary task "
                              "predicts the next observation, so n_steps must be 1")
+        # SB3's n_steps argument fills in an NStepReplayBuffer; the class can also be passed itself
+        buffer_class, buffer_kwargs = kwargs.get("replay_buffer_class"), kwargs.get("replay_buffer_kwargs") or {}
+        if NStepReplayBuffer is not None and isinstance(buffer_class, type) and issubclass(buffer_class,
+                                                                                            NStepReplayBuffer):
+            n = buffer_kwargs.get("n_steps", NSTEP_DEFAULT)
+            if n != 1:
+                raise ValueError(f"{name}: {buffer_class.__name__} with n_steps={n} puts next_observations {n} steps "
+                                 "ahead, and the auxiliary task predicts the next observation: use SB3's default "
+                                 "ReplayBuffer (or n_steps=1 in replay_buffer_kwargs)")
         if not (isinstance(pretrain_steps, int) and pretrain_steps >= 0):
             raise ValueError(f"{name}: ofe_pretrain_steps must be an int >= 0, not {pretrain_steps!r}")
         if not (isinstance(batch_size, int) and batch_size >= 2):  # BatchNorm needs two samples in training mode
             raise ValueError(f"{name}: ofe_batch_size must be an int >= 2, not {batch_size!r}")
-        if not lr > 0:
-            raise ValueError(f"{name}: ofe_lr must be positive, not {lr!r}")
+        # Pre-training samples its minibatches from the learning_starts random transitions: with fewer than a batch
+        # of them (learning_starts=0: one) BatchNorm's running variance decays toward 0 over the pre-training
+        if pretrain_steps and not (isinstance(learning_starts, int) and learning_starts >= batch_size):
+            raise ValueError(f"{name}: learning_starts ({learning_starts!r}) must be at least ofe_batch_size "
+                             f"({batch_size}) when ofe_pretrain_steps > 0: the pre-training needs a batch of "
+                             "random transitions; raise learning_starts (the paper's 10,000)")
+        lr_start = lr(1.0) if callable(lr) else lr  # an SB3 schedule: progress remaining (1 -> 0) to a rate
+        if not (isinstance(lr_start, numbers.Real) and lr_start > 0):
+            start = f" (which gives {lr_start!r} at progress remaining 1)" if callable(lr) else ""
+            raise ValueError(f"{name}: ofe_lr must be a positive number or an SB3 schedule positive at the start, "
+                             f"not {lr!r}{start}")
         if env is None:
             return ofe_kwargs
         if not isinstance(env.action_space, spaces.Box):
@@ -182,11 +232,21 @@ class OFEAlgorithmMixin:
         super()._setup_model()
         # Its own Adam (paper sec. 4): the RL optimisers do not hold its parameters. Fused (one kernel for all its
         # tensors, as in the scripts: a fifth faster on a CPU here) where the device and torch have it.
-        params = list(self.policy.ofenet.parameters())
+        params, lr = list(self.policy.ofenet.parameters()), self.ofe_lr_at(1.0)  # as SB3 builds its optimisers
         try:
-            self.ofe_optimizer = th.optim.Adam(params, lr=self.ofe_lr, fused=True)
+            self.ofe_optimizer = th.optim.Adam(params, lr=lr, fused=True)
         except RuntimeError:
-            self.ofe_optimizer = th.optim.Adam(params, lr=self.ofe_lr)
+            self.ofe_optimizer = th.optim.Adam(params, lr=lr)
+
+    def ofe_lr_at(self, progress_remaining: float) -> float:
+        """The OFENet's learning rate at this progress remaining (1 at the start of learn(), 0 at its end)."""
+        return float(self.ofe_lr(progress_remaining)) if callable(self.ofe_lr) else float(self.ofe_lr)
+
+    def _update_ofe_learning_rate(self) -> None:
+        # As SB3's _update_learning_rate does for the agent's optimisers, at each train() call
+        for group in self.ofe_optimizer.param_groups:
+            group["lr"] = self.ofe_lr_at(self._current_progress_remaining)
+        self.logger.record("train/ofe_learning_rate", self.ofe_optimizer.param_groups[0]["lr"])
 
     def aux_update(self) -> th.Tensor:
         """One step on the auxiliary loss, on a minibatch of its own; returns the loss (a tensor)."""
@@ -208,9 +268,11 @@ class OFEAlgorithmMixin:
         self.ofe_pretrained = True
         if not self.ofe_pretrain_steps:
             return
+        self._update_ofe_learning_rate()
         t0 = time.time()
         losses = th.stack([self.aux_update() for _ in range(self.ofe_pretrain_steps)]).cpu()
-        self.ofe_pretrain_info = {"updates": self.ofe_pretrain_steps, "transitions": self.replay_buffer.size(),
+        transitions = self.replay_buffer.size() * self.replay_buffer.n_envs  # a row holds one transition of each env
+        self.ofe_pretrain_info = {"updates": self.ofe_pretrain_steps, "transitions": transitions,
                                   "aux_loss_first": losses[0].item(), "aux_loss_last": losses[-1].item(),
                                   "seconds": time.time() - t0}
         self.logger.record("train/pretrain_aux_loss", losses[-1].item())
@@ -226,8 +288,9 @@ class OFEAlgorithmMixin:
         return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        if not self.ofe_pretrained:  # learning_starts=0: training starts before the policy could act on stored data
+        if not self.ofe_pretrained:  # train() called before the policy first acted (learning_starts=0, or by hand)
             self.pretrain_ofenet()
+        self._update_ofe_learning_rate()
         aux_losses = [self.aux_update() for _ in range(gradient_steps)]  # Algorithm 1: the OFENet before the agent
         self.logger.record("train/aux_loss", th.stack(aux_losses).mean().item())
         super().train(gradient_steps, batch_size)
@@ -243,10 +306,13 @@ class OFESAC(OFEAlgorithmMixin, SAC):
     :param ofe_kwargs: the OFENet's settings: num_layers (6; the paper: 8 for HalfCheetah and Humanoid), total_units
         (240), activation ("swish"), block ("densenet"), batchnorm (True), target_dim (default_target_dim(env))
     :param ofe_pretrain_steps: auxiliary updates on the random-phase transitions before the policy first acts
-    :param ofe_lr: learning rate of the OFENet's Adam
+    :param ofe_lr: learning rate of the OFENet's Adam: a number, or an SB3 schedule (a callable of the progress
+        remaining, 1 -> 0) as for learning_rate
     :param ofe_batch_size: minibatch of each auxiliary update
-    :param learning_starts: steps of uniformly random actions (the paper's 10,000; SB3's SAC has 100)
-    Every other argument is SAC's.
+    :param learning_starts: steps of uniformly random actions (the paper's 10,000; SB3's SAC has 100); at least
+        ofe_batch_size when ofe_pretrain_steps > 0
+    Every other argument is SAC's. SAC's arguments may be positional, in SAC's order (OFESAC("MlpPolicy", env, 1e-3));
+    the OFE arguments (ofe_*) are keyword-only.
     """
 
     policy_aliases = {"MlpPolicy": OFESACPolicy}
@@ -258,7 +324,8 @@ class OFESAC(OFEAlgorithmMixin, SAC):
 
 
 class OFETD3(OFEAlgorithmMixin, TD3):
-    """SB3's TD3 on OFENet features (td3_ofe.py's semantics). Arguments as OFESAC's; every other one is TD3's.
+    """SB3's TD3 on OFENet features (td3_ofe.py's semantics). Arguments as OFESAC's; every other one is TD3's,
+    positional in TD3's order as with TD3.
     As with TD3, pass an action_noise to explore; the paper's:
     NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)).
     """

@@ -1,5 +1,6 @@
 """ofenet.sb3: OFESAC and OFETD3 through Stable-Baselines3's own API, with sac_ofe.py's semantics."""
 
+import inspect
 import math
 import os
 import subprocess
@@ -15,12 +16,14 @@ import run_utils as ru
 
 pytest.importorskip("stable_baselines3")
 from stable_baselines3 import SAC, TD3  # noqa: E402
+from stable_baselines3.common.buffers import NStepReplayBuffer  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.logger import configure  # noqa: E402
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
 from stable_baselines3.common.torch_layers import FlattenExtractor  # noqa: E402
-from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: E402
 
 import ofenet  # noqa: E402
 from ofenet.sb3 import OFESAC, OFETD3  # noqa: E402
@@ -100,6 +103,24 @@ def test_the_prediction_target_drops_the_contact_forces_as_the_scripts_do():
     assert model.policy.actor.latent_pi[0].out_features == 64 and policy_kwargs == dict(net_arch=[64, 64])
 
 
+
+def test_a_subprocvecenv_of_tasks_without_an_observation_structure():
+    # v4 MuJoCo tasks and Pendulum have no observation_structure: a get_attr of it killed the worker (an EOFError)
+    for env_id, kwargs, expected in [("Pendulum-v1", {}, 3), ("Ant-v4", {"use_contact_forces": True}, 27),
+                                     ("Ant-v5", {}, 27)]:
+        vec_env = make_vec_env(env_id, n_envs=2, vec_env_cls=SubprocVecEnv, env_kwargs=kwargs)
+        try:
+            assert ofenet.default_target_dim(vec_env) == expected, env_id
+        finally:
+            vec_env.close()
+    vec_env = make_vec_env("Pendulum-v1", n_envs=2, vec_env_cls=SubprocVecEnv)
+    try:
+        model = OFESAC("MlpPolicy", vec_env, **TINY)
+        model.learn(104)  # 52 steps of both envs: the random phase, the pre-training, two updates
+        assert model.policy.ofenet.f_pred.out_features == 3 and model.ofe_pretrained and model._n_updates == 2
+    finally:
+        vec_env.close()
+
 @pytest.mark.parametrize("name", CLASSES)
 def test_an_rl_update_leaves_the_ofenet_untouched(name):
     model = make(name, gym.make("Hopper-v4"), **{**TINY, "learning_starts": 200})
@@ -143,6 +164,28 @@ def test_the_aux_loss_falls_on_real_transitions(random_transitions):
     print(f"held-out aux loss {before:.3g} -> {after:.3g} (target variance {target_var:.3g})")
     assert after < 0.3 * before and after < 0.5 * target_var, (before, after, target_var)  # 23.2 -> 4.3 here
 
+
+
+def test_the_pretraining_summary_counts_the_transitions_of_every_env(capsys):
+    model = OFESAC("MlpPolicy", make_vec_env("Hopper-v4", n_envs=4), verbose=1, **TINY)
+    model.learn(104)  # 25 steps of 4 envs: 100 random transitions in 25 replay rows, then one step of the policy
+    assert model.replay_buffer.size() == 26 and model.ofe_pretrain_info["transitions"] == 100
+    assert f"{TINY['ofe_pretrain_steps']} updates on 100 transitions" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_ofe_lr_takes_an_sb3_schedule(name, tmp_path):
+    schedule = lambda progress_remaining: 1e-4 + 1e-3 * progress_remaining
+    model = make(name, gym.make("Hopper-v4"), learning_rate=schedule, ofe_lr=schedule, **TINY)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(300, log_interval=1)
+    # the OFENet's Adam follows its schedule at every train() call, as the agent's optimisers follow theirs
+    rows = [r for r in read_csv(tmp_path / "progress.csv") if r.get("train/ofe_learning_rate")]
+    rates = [(float(r["train/ofe_learning_rate"]), float(r["train/learning_rate"])) for r in rows]
+    assert len({ofe for ofe, _ in rates}) >= 3 and all(ofe == pytest.approx(rl) for ofe, rl in rates)
+    assert model.ofe_optimizer.param_groups[0]["lr"] == pytest.approx(schedule(0.0))  # the last call: progress 0
+    model.save(tmp_path / "model")
+    assert CLASSES[name][0].load(tmp_path / "model").ofe_lr_at(0.5) == pytest.approx(schedule(0.5))
 
 @pytest.fixture(scope="module", params=[("OFESAC", {}), ("OFESAC", dict(train_freq=2, gradient_steps=2)),
                                         ("OFETD3", {})], ids=["OFESAC", "OFESAC-2-steps", "OFETD3"])
@@ -198,7 +241,15 @@ BAD = [
     (dict(ofe_kwargs=dict(target_dim=0)), r"target_dim must be at least 1"),
     (dict(env="CartPole-v1"), r"continuous actions \(a Box action space\), not Discrete\(2\)"),
     (dict(ofe_batch_size=1), r"ofe_batch_size must be an int >= 2"),
+    (dict(ofe_lr=0.0), r"ofe_lr must be a positive number or an SB3 schedule"),
+    (dict(ofe_lr=lambda progress_remaining: -progress_remaining),
+     r"ofe_lr must be .* \(which gives -1.0 at progress remaining 1\)"),
     (dict(n_steps=3), r"n_steps must be 1"),
+    (dict(learning_starts=0), r"learning_starts \(0\) must be at least ofe_batch_size \(256\) when ofe_pretrain"),
+    (dict(learning_starts=100, ofe_batch_size=128), r"learning_starts \(100\) must be at least ofe_batch_size \(128"),
+    (dict(replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=5, gamma=0.99)),
+     r"NStepReplayBuffer with n_steps=5 puts next_observations 5 steps ahead.*use SB3's default ReplayBuffer"),
+    (dict(replay_buffer_class=NStepReplayBuffer), r"NStepReplayBuffer with n_steps=3 puts"),  # its default
     (dict(policy_kwargs=dict(features_extractor_class=FlattenExtractor)), r"pass ofe_kwargs to OFE(SAC|TD3) itself"),
     (dict(policy="CnnPolicy"), r"policy must be 'MlpPolicy'"),
 ]
@@ -215,23 +266,98 @@ def test_bad_settings_give_one_clear_error(name, kwargs, message):
     assert e.value.__context__ is None or e.value.__suppress_context__
 
 
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_settings_near_the_refusals_are_accepted(name):
+    env = gym.make("Hopper-v4")
+    # a one-step NStepReplayBuffer stores the next observation itself
+    model = make(name, env, replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=1), **TINY)
+    assert isinstance(model.replay_buffer, NStepReplayBuffer) and model.replay_buffer.n_steps == 1
+    # learning_starts=0 without pre-training, and one batch of random transitions before it, as SB3 allows
+    model = make(name, env, **{**TINY, "learning_starts": 0, "ofe_pretrain_steps": 0})
+    model.learn(3)
+    assert model._n_updates == 3 and model.ofe_pretrain_info is None
+    model = make(name, env, **{**TINY, "learning_starts": TINY["ofe_batch_size"]})
+    model.learn(TINY["ofe_batch_size"] + 1)
+    assert model.ofe_pretrain_info["transitions"] == TINY["ofe_batch_size"] and model._n_updates == 1
+
+
+@pytest.mark.parametrize("name", CLASSES)
+def test_sb3s_arguments_are_positional_in_sb3s_order(name):
+    cls, sb3_cls = CLASSES[name]
+    env = gym.make("Hopper-v4")
+    # learning_rate, buffer_size, learning_starts, batch_size, tau, gamma, train_freq, gradient_steps
+    positional = (1e-4, 5_000, 300, 64, 0.01, 0.95, 2, 3)
+    model, reference = cls("MlpPolicy", env, *positional), sb3_cls("MlpPolicy", env, *positional)
+    attrs = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "gradient_steps")
+    assert [getattr(model, a) for a in attrs] == [getattr(reference, a) for a in attrs] == list(positional[:6]) + [3]
+    assert model.train_freq == reference.train_freq and model.train_freq.frequency == 2
+    assert cls("MlpPolicy", env).learning_starts == 10_000  # the paper's random phase unless one is passed
+
+    # inspect and help() show SB3's arguments in SB3's order, then the OFE ones, keyword-only
+    sig, sb3_sig = inspect.signature(cls), inspect.signature(sb3_cls)
+    assert list(sig.parameters)[: len(sb3_sig.parameters)] == list(sb3_sig.parameters)
+    ofe = [p for p in sig.parameters.values() if p.kind is p.KEYWORD_ONLY]
+    assert [p.name for p in ofe] == ["ofe_kwargs", "ofe_pretrain_steps", "ofe_lr", "ofe_batch_size"]
+    assert sig.parameters["learning_starts"].default == 10_000
+
+    # positional arguments meet the same refusals (n_steps is the 15th of SB3's)
+    assert list(sb3_sig.parameters).index("n_steps") == 14
+    with pytest.raises(ValueError, match="n_steps must be 1"):
+        cls("MlpPolicy", env, 3e-4, 1_000_000, 10_000, 256, 0.005, 0.99, 1, 1, None, None, None, False, 3)
+    with pytest.raises(TypeError, match=f"{name}: too many positional arguments.*keyword-only"):
+        cls("MlpPolicy", env, *[p.default for p in sb3_sig.parameters.values()][2:], {})
+    with pytest.raises(TypeError, match=f"{name}: multiple values for argument 'learning_rate'"):
+        cls("MlpPolicy", env, 1e-3, learning_rate=1e-3)
+
+def run_check(output, **flags):
+    """benchmark/sb3_check.py at a tiny budget on Hopper-v4; flags override its arguments."""
+    flags = {"env_id": "Hopper-v4", "total_timesteps": 300, "learning_starts": 100, "ofe_pretrain_steps": 20,
+             "batch_size": 64, "ofe_batch_size": 64, "eval_frequency": 150, "eval_episodes": 2, "output": output,
+             **flags}
+    args = [a for k, v in flags.items() for a in ("--" + k.replace("_", "-"), *map(str, v if isinstance(v, tuple)
+                                                                                          else (v,)))]
+    return subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600,
+                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+
+
 def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
 
     test_style.test_every_args_field_has_a_docstring("benchmark/sb3_check.py")
-    args = ["--env-id", "Hopper-v4", "--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps",
-            "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2",
-            "--output", str(tmp_path)]
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600,
-                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+    proc = run_check(tmp_path, sac_seeds=(1,), td3_seeds=(1,))
     assert proc.returncode == 0, proc.stderr[-3000:]
-    results = {r["algo"]: r for r in read_json(tmp_path / "sb3_check.json")["results"]}
-    assert set(results) == {"OFESAC", "SAC"} and all(r["updates"] == 200 for r in results.values())
-    assert results["OFESAC"]["pretrain"]["updates"] == 20 and results["SAC"]["pretrain_seconds"] is None
+    runs = [("OFESAC", 1), ("SAC", 1), ("OFETD3", 1), ("TD3", 1)]
+    results = {(r["algo"], r["seed"]): r for r in read_json(tmp_path / "sb3_check.json")["results"]}
+    assert list(results) == runs and all(r["updates"] == 200 for r in results.values())
+    assert all(results[(a, 1)]["pretrain"]["updates"] == 20 for a in ("OFESAC", "OFETD3"))
+    assert results[("SAC", 1)]["pretrain_seconds"] is None and results[("TD3", 1)]["pretrain_seconds"] is None
     assert all(r["sps_learning"] > 0 and math.isfinite(r["final_return"]) for r in results.values())
     rows = read_csv(tmp_path / "sb3_check.csv")
-    assert [(r["algo"], int(r["global_step"])) for r in rows] == [(a, s) for a in ("OFESAC", "SAC") for s in (150, 300)]
+    assert [(r["algo"], int(r["seed"]), int(r["global_step"])) for r in rows] == [
+        (a, s, step) for a, s in runs for step in (150, 300)]
     table = (tmp_path / "sb3_check.md").read_text()
-    assert "| OFESAC |" in table and "| SAC |" in table
+    assert "| step | OFESAC s1 | SAC s1 | OFETD3 s1 | TD3 s1 |" in table
+    assert "| 300 | " in table and "| learning SPS | " in table
     assert table.split("\n\n", 1)[1] in proc.stdout  # the table it printed
+    run_dir = lambda algo, seed: tmp_path / "runs" / f"{algo}__seed{seed}"
+    assert all((run_dir(a, s) / "summary.json").exists() and (run_dir(a, s) / "evaluations.csv").exists()
+               for a, s in runs)
+
+    # Interrupted in SAC seed 1 (no summary yet): a rerun redoes it, skips the finished runs, adds the new ones
+    finished = (run_dir("OFETD3", 1) / "summary.json").stat().st_mtime_ns
+    (run_dir("SAC", 1) / "summary.json").unlink()
+    proc = run_check(tmp_path, algos=("SAC", "OFETD3"), sac_seeds=(1, 2), td3_seeds=(1,))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "OFETD3 seed 1: finished earlier, skipped" in proc.stdout and "OFETD3 seed 1 step" not in proc.stdout
+    assert "SAC seed 1 step 300" in proc.stdout and "SAC seed 2 step 300" in proc.stdout
+    assert (run_dir("OFETD3", 1) / "summary.json").stat().st_mtime_ns == finished
+    results = [(r["algo"], r["seed"]) for r in read_json(tmp_path / "sb3_check.json")["results"]]
+    assert results == [("SAC", 1), ("OFETD3", 1), ("SAC", 2)]
+    assert "| step | SAC s1 | SAC s2 | OFETD3 s1 |" in (tmp_path / "sb3_check.md").read_text()
+
+    # Finished runs made with other settings are not mixed in: one line, before anything trains
+    proc = run_check(tmp_path, algos=("SAC", "TD3"), sac_seeds=(0,), td3_seeds=(1,), eval_episodes=3)
+    assert proc.returncode != 0 and "SAC seed 0 step" not in proc.stdout  # SAC seed 0 would come first
+    assert "TD3__seed1/summary.json was made with other settings: eval_episodes 2 (now 3)" in proc.stderr
