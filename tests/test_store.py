@@ -32,6 +32,11 @@ def test_git_keeps_the_small_files_of_a_run_and_nothing_else():
                           input="\n".join(f"{run_dir}/{n}" for n in names) + "\n")
     ignored = {os.path.relpath(p, run_dir) for p in proc.stdout.split()}
     assert ignored == {"model.pt", "checkpoint.pt", "events.out.tfevents.1.vm.2.0", "log.txt", "videos/step5.mp4"}
+    # benchmark/sb3_check.py's finished runs: each marked by its summary.json
+    sb3 = ["benchmark/results/sb3_check/runs/OFESAC__seed1/summary.json",
+           "benchmark/results/sb3_check/runs/OFESAC__seed1/evaluations.csv"]
+    proc = subprocess.run(["git", "check-ignore", "--no-index", *sb3], cwd=ROOT, capture_output=True, text=True)
+    assert proc.stdout.split() == []
     # the report's outputs are made again from the runs: not stored either
     suite_files = ["benchmark/results/some-suite/report.md", "benchmark/results/some-suite/curves.png"]
     proc = subprocess.run(["git", "check-ignore", "--no-index", *suite_files], cwd=ROOT, capture_output=True, text=True)
