@@ -49,6 +49,12 @@ def one_line_errors(main):
     return wrapped
 
 
+# Flags that are fractions, and the range where each means something (a predicate that NaN fails too): tau 0 would
+# never move the target networks, and a clip of 1 or more would let the ratio's lower clip reach 0.
+RATES = {"gamma": ("[0, 1]", lambda x: 0 <= x <= 1), "tau": ("(0, 1]", lambda x: 0 < x <= 1),
+         "gae_lambda": ("[0, 1]", lambda x: 0 <= x <= 1), "clip_coef": ("(0, 1)", lambda x: 0 < x < 1)}
+
+
 def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_phase: str | None = None) -> dict:
     """The refusals every script shares, before anything is built; returns the env kwargs. `random_phase` names the
     flag of the random-action steps when the run has such a phase."""
@@ -72,9 +78,20 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
     for name in positive:
         if args[name] < 1:
             fail(f"{flag(name)} must be positive, not {args[name]}")
-    for name in ("seed", "checkpoint_frequency", *non_negative):
+    for name in ("seed", "checkpoint_frequency", "threads", *non_negative):
         if args[name] < 0:
             fail(f"{flag(name)} must not be negative, not {args[name]}")
+    for name, (interval, within) in RATES.items():
+        if name in args and not within(args[name]):
+            fail(f"{flag(name)} must lie in {interval}, not {args[name]}")
+    learns_aux = not (raw or args.get("no_aux"))  # the OFENet's minibatches come from the replay too
+    for buffer, batch in (("buffer_size", "batch_size"), ("buffer_size", "ofe_batch_size"),
+                          ("buffer_size", "ml_batch_size"), ("ofe_buffer_size", "ofe_batch_size")):
+        if "ofe" in batch and not learns_aux:
+            continue
+        if buffer in args and batch in args and args[buffer] < args[batch]:
+            fail(f"{flag(buffer)} ({args[buffer]}) must hold at least a minibatch ({flag(batch)} {args[batch]}): "
+                 "each minibatch would repeat the few transitions it keeps")
     if random_phase and args[random_phase] >= args["total_timesteps"]:
         fail(f"{flag(random_phase)} ({args[random_phase]}) must be below --total-timesteps "
              f"({args['total_timesteps']}): the run would act at random and train nothing")

@@ -1,5 +1,7 @@
 """Bad input: one clear line, a non-zero exit, no traceback, and nothing built or lost before it."""
 
+import re
+
 import pytest
 import tyro
 from conftest import TINY_ARGS, load_script, run_script
@@ -55,6 +57,9 @@ def test_the_command_line_shows_the_line_and_exits_non_zero(tmp_path, script):
 MORE_BAD = {
     "negative seed": (["--seed", "-1"], "--seed must not be negative"),
     "random phase as long as the run": (["--learning-starts", "300"], "must be below --total-timesteps"),
+    "negative threads": (["--threads", "-1"], "--threads must not be negative, not -1"),
+    "discount above 1": (["--gamma", "2.5"], "--gamma must lie in [0, 1], not 2.5"),
+    "discount not a number": (["--gamma", "nan"], "--gamma must lie in [0, 1], not nan"),
 }
 
 
@@ -63,7 +68,7 @@ MORE_BAD = {
 def test_more_bad_input_is_one_clear_line(tmp_path, script, case):
     flags, expected = MORE_BAD[case]
     m, args = parse(script, flags, tmp_path)
-    with pytest.raises(SystemExit, match=expected):
+    with pytest.raises(SystemExit, match=re.escape(expected)):
         m.main(args)
     assert not (tmp_path / "run").exists()
 
@@ -74,3 +79,38 @@ def test_ppo_out_of_memory_names_its_own_flag(tmp_path):
         m.main(args)
     assert "no memory" in str(exit_info.value) and "--ofe-buffer-size" in str(exit_info.value)
     assert "--buffer-size" not in str(exit_info.value).replace("--ofe-buffer-size", "")
+
+
+# Each script's own settings outside the range where they mean anything (issue 21: these trained on silently).
+SCRIPT_BAD = {
+    "sac_ofe.py": [(["--tau", "0"], "--tau must lie in (0, 1], not 0.0"),
+                   (["--buffer-size", "10"], "--buffer-size (10) must hold at least a minibatch (--batch-size 64)")],
+    "td3_ofe.py": [(["--tau", "1.5"], "--tau must lie in (0, 1], not 1.5"),
+                   (["--buffer-size", "32", "--batch-size", "16"],
+                    "--buffer-size (32) must hold at least a minibatch (--ofe-batch-size 64)")],
+    "ml_sac.py": [(["--gamma", "-0.1"], "--gamma must lie in [0, 1], not -0.1"),
+                  (["--buffer-size", "10"], "--buffer-size (10) must hold at least a minibatch (--batch-size 64)")],
+    "ppo_ofe.py": [(["--gae-lambda", "1.2"], "--gae-lambda must lie in [0, 1], not 1.2"),
+                   (["--clip-coef", "1.0"], "--clip-coef must lie in (0, 1), not 1.0"),
+                   (["--ofe-buffer-size", "10"],
+                    "--ofe-buffer-size (10) must hold at least a minibatch (--ofe-batch-size 64)"),
+                   (["--minibatch-size", "100000"],
+                    "--minibatch-size (100000) must not exceed a rollout, --horizon x --num-envs (100 x 1 = 100)")],
+}
+
+
+@pytest.mark.parametrize("script,case", [(s, i) for s, cases in SCRIPT_BAD.items() for i in range(len(cases))])
+def test_settings_outside_their_range_are_refused_before_anything_is_built(tmp_path, script, case):
+    flags, expected = SCRIPT_BAD[script][case]
+    m, args = parse(script, flags, tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        m.main(args)
+    message = str(exit_info.value)
+    assert message.startswith(f"{script}: error: {expected}") and "\n" not in message
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_raw_run_takes_a_replay_smaller_than_the_ofenets_minibatch(tmp_path):
+    """The OFENet's minibatch size means nothing without an OFENet: only the agent's is compared."""
+    m, args = parse("sac_ofe.py", ["--no-ofe", "--buffer-size", "100", "--ofe-batch-size", "256"], tmp_path)
+    assert m.check_args(args) == {}
