@@ -101,7 +101,20 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
 
 
 # ---------------- environments ----------------
+def check_mujoco_gl():
+    """MuJoCo checks MUJOCO_GL when it is first imported and raises a RuntimeError that callers would take for
+    something else (a model that does not fit): name the variable and the values that work instead."""
+    try:
+        import mujoco  # noqa: F401
+    except RuntimeError as e:
+        if "MUJOCO_GL" not in str(e):
+            raise
+        fail(f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r} is not a MuJoCo rendering backend: set it to egl or "
+             "osmesa (headless), glfw (with a display), or unset it")
+
+
 def make_env(env_id: str, env_kwargs: dict, render: bool = False) -> gym.Env:
+    check_mujoco_gl()
     try:
         env = gym.make(env_id, **env_kwargs, **({"render_mode": "rgb_array"} if render else {}))
     except gym.error.Error as e:

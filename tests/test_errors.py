@@ -114,3 +114,31 @@ def test_a_raw_run_takes_a_replay_smaller_than_the_ofenets_minibatch(tmp_path):
     """The OFENet's minibatch size means nothing without an OFENet: only the agent's is compared."""
     m, args = parse("sac_ofe.py", ["--no-ofe", "--buffer-size", "100", "--ofe-batch-size", "256"], tmp_path)
     assert m.check_args(args) == {}
+
+
+MUJOCO_GL_ERROR = ("error: MUJOCO_GL='bogus' is not a MuJoCo rendering backend: set it to egl or osmesa (headless), "
+                   "glfw (with a display), or unset it")
+
+
+@pytest.mark.parametrize("script", ["sac_ofe.py", "ppo_ofe.py"])
+def test_an_unknown_mujoco_gl_is_named_in_one_line(tmp_path, monkeypatch, script):
+    monkeypatch.setenv("MUJOCO_GL", "bogus")  # MuJoCo reads it once, at import: a fresh process each
+    proc = run_script(script, "--output-dir", tmp_path / "run", *TINY_ARGS[script], check=False)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert [line for line in proc.stderr.splitlines() if "error:" in line] == [f"{script}: {MUJOCO_GL_ERROR}"]
+    assert not (tmp_path / "run").exists()
+
+
+def test_evaluate_blames_mujoco_gl_not_the_model(tmp_path, monkeypatch):
+    import dataclasses
+
+    import torch
+
+    sac = load_script("sac_ofe.py")
+    args = dataclasses.asdict(sac.Args(learning_starts=100, total_timesteps=300))
+    torch.save({"args": args, "script": "sac_ofe.py", "obs_dim": 11, "act_dim": 3, "target_dim": 11},
+               tmp_path / "model.pt")
+    monkeypatch.setenv("MUJOCO_GL", "bogus")
+    proc = run_script("evaluate.py", tmp_path, check=False)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert [line for line in proc.stderr.splitlines() if "error:" in line] == [f"evaluate.py: {MUJOCO_GL_ERROR}"]
