@@ -15,6 +15,7 @@ import json
 import math
 import os
 import random
+import secrets
 import shutil
 import subprocess
 import sys
@@ -402,11 +403,16 @@ RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda"
 def atomic_write(path: str, write):
     """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # a writer that fails leaves no temporary file behind either
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
 
 
 class EvaluationLog:
@@ -525,21 +531,12 @@ class Run:
         from torch.utils.tensorboard import SummaryWriter
 
         resumed = self.args["resume"]
+        if self.args["track"]:  # first: a wandb that fails to start leaves no result file to block the rerun
+            self.start_wandb(resumed)
         if config is not None:
-            with open(os.path.join(self.dir, "config.json"), "w") as f:
-                json.dump({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
-                           "versions": versions()}, f, indent=2)
-        if self.args["track"]:
-            import wandb
-
-            id_path = os.path.join(self.dir, "wandb_id.txt")  # a resumed run continues the same wandb run
-            if not os.path.exists(id_path):
-                atomic_write(id_path, lambda f: f.write(wandb.util.generate_id().encode()))
-            with open(id_path) as f:
-                run_id = f.read().strip()
-            wandb.init(project=self.args["wandb_project_name"], entity=self.args["wandb_entity"], id=run_id,
-                       resume="allow", sync_tensorboard=True, config=self.args, name=os.path.basename(self.dir),
-                       dir=self.dir)
+            text = json.dumps({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
+                               "versions": versions()}, indent=2)
+            atomic_write(os.path.join(self.dir, "config.json"), lambda f: f.write(text.encode()))
         # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
         self.writer = SummaryWriter(self.dir, purge_step=step + 1 if resumed else None)
         self.evaluations = EvaluationLog(os.path.join(self.dir, "evaluations.csv"), step if resumed else None)
@@ -548,6 +545,26 @@ class Run:
         print(f"{self.dir}: {self.args['env_id']}, {description}", flush=True)
         self.learning_starts = learning_starts
         self.t_start, self.t_interval, self.step_interval = time.time() - self.wall_time, time.time(), step
+
+    def start_wandb(self, resumed: bool):
+        """wandb.init with an id of our own (wandb.util.generate_id is gone from wandb 0.31), kept in wandb_id.txt
+        once wandb has started, so that a resumed run continues the same wandb run."""
+        import wandb
+
+        id_path = os.path.join(self.dir, "wandb_id.txt")
+        if resumed and os.path.exists(id_path):
+            with open(id_path) as f:
+                run_id = f.read().strip()
+        else:  # 8 characters from [0-9a-f], as wandb's own ids are 8 from [0-9a-z]
+            run_id = secrets.token_hex(4)
+        try:
+            wandb.init(project=self.args["wandb_project_name"], entity=self.args["wandb_entity"], id=run_id,
+                       resume="allow", sync_tensorboard=True, config=self.args, name=os.path.basename(self.dir),
+                       dir=self.dir)
+        except Exception as e:  # no login, no network, a bad WANDB_MODE: wandb fails in many ways
+            fail(f"--track: wandb did not start ({type(e).__name__}: {' '.join(str(e).split())[:200]}); no result "
+                 "was written, so the same command runs again once wandb works, or without --track")
+        atomic_write(id_path, lambda f: f.write(run_id.encode()))
 
     def log(self, step: int, means: dict, where: str):
         """Losses to TensorBoard; a non-finite one ends the run, keeping the last good checkpoint."""
@@ -625,6 +642,10 @@ class Run:
         model = {"args": self.args, "versions": versions(), **model}
         atomic_write(os.path.join(self.dir, "model.pt"), lambda f: torch.save(model, f))
         self.writer.close()
+        if self.args["track"]:  # after the writer: the last TensorBoard events are synced first
+            import wandb
+
+            wandb.finish()
         for env in envs:
             env.close()
         return self.dir
