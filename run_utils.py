@@ -543,6 +543,8 @@ class Run:
         if self.video_off:
             print(f"--capture-video: {self.video_off}; training goes on without video", file=sys.stderr, flush=True)
         print(f"{self.dir}: {self.args['env_id']}, {description}", flush=True)
+        if resumed:
+            print(f"resuming from step {step} (the checkpoint's) to {self.args['total_timesteps']}", flush=True)
         self.learning_starts = learning_starts
         self.t_start, self.t_interval, self.step_interval = time.time() - self.wall_time, time.time(), step
 
