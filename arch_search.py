@@ -53,7 +53,7 @@ class Args:
     blocks: tuple[Literal["mlp", "resnet", "densenet"], ...] = ("mlp", "resnet", "densenet")
     """connectivities to compare"""
     layers: tuple[int, ...] | None = None
-    """layer counts to compare (default: the paper's, MLP 1-4 and ResNet/DenseNet 2, 4, 6, 8)"""
+    """layer counts to compare (None: the paper's, MLP 1-4 and ResNet/DenseNet 2, 4, 6, 8)"""
     activations: tuple[Literal["relu", "tanh", "leaky_relu", "swish", "selu"], ...] = ACTIVATION_NAMES
     """activations to compare"""
     ofe_units: int = 240

@@ -16,6 +16,7 @@ import importlib.util
 import json
 import os
 from dataclasses import dataclass
+from typing import Annotated
 
 import torch
 import tyro
@@ -28,7 +29,7 @@ SCRIPTS = ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")
 
 @dataclass
 class Args:
-    run_dir: tyro.conf.Positional[str]
+    run_dir: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
     """the run's directory (it holds model.pt; --check also reads evaluations.csv)"""
     episodes: int = 10
     """episodes to score (--check: the run's own --eval-episodes)"""
@@ -39,7 +40,7 @@ class Args:
     capture_video: bool = False
     """film every episode into --video-dir as episode<i>.mp4 (the [video] extra)"""
     video_dir: str | None = None
-    """where the videos go (default: RUN_DIR/videos)"""
+    """where the videos go (None: RUN_DIR/videos)"""
     check: bool = False
     """replay the last evaluation of evaluations.csv with its very seeds; exit 1 unless return_mean matches"""
 

@@ -14,6 +14,7 @@ import math
 import os
 import time
 from dataclasses import asdict, dataclass
+from typing import Annotated
 
 import numpy as np
 import torch
@@ -37,7 +38,8 @@ class Args:
     """environment steps in all, the random phase included"""
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """name of the experiment, used in the default output directory"""
-    torch_deterministic: bool = True
+    # a flag of --no- form: its help shows the flag's default (not given), not the field's True
+    torch_deterministic: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
     """--no-torch-deterministic lets PyTorch pick non-deterministic algorithms (by default it uses deterministic
     ones: the same seed gives the same results on CPU)"""
     cuda: bool = False
@@ -70,7 +72,7 @@ class Args:
     """Adam learning rate of the critics"""
     hidden_dim: int = 256
     """units in each of the two hidden layers of the actor and the critics"""
-    autotune: bool = True
+    autotune: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
     """--no-autotune keeps the entropy coefficient fixed at --alpha (by default it is tuned towards the target
     entropy -act_dim)"""
     alpha: float = 1.0
@@ -102,7 +104,7 @@ class Args:
     log_frequency: int = 1_000
     """steps between loss logs (and non-finite checks)"""
     output_dir: str | None = None
-    """run directory (default: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
+    """run directory (None: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
     checkpoint_frequency: int = 50_000
     """steps between checkpoints of the whole training state (0: none); the replay dominates their size, (2 obs_dim +
     act_dim + 2) x 4 bytes a transition: 108 MB for Hopper, 0.9 GB for Ant (111-d), 3.1 GB for Humanoid at 1M"""

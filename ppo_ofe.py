@@ -15,7 +15,7 @@ import os
 import sys
 import time
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
@@ -39,7 +39,8 @@ class Args:
     """environment steps in all, the random phase included"""
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """name of the experiment, used in the default output directory"""
-    torch_deterministic: bool = True
+    # a flag of --no- form: its help shows the flag's default (not given), not the field's True
+    torch_deterministic: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
     """--no-torch-deterministic lets PyTorch pick non-deterministic algorithms (by default it uses deterministic
     ones: the same seed gives the same results on CPU)"""
     cuda: bool = False
@@ -93,7 +94,7 @@ class Args:
     ofe_block: Literal["densenet", "mlp", "resnet"] = "densenet"
     """connectivity: MLP-DenseNet (the paper's), plain MLP, or MLP-ResNet (two layers per block)"""
     ofe_target_dim: int | None = None
-    """entries of the next observation to predict (default: all but trailing contact forces)"""
+    """entries of the next observation to predict (None: all but trailing contact forces)"""
     ofe_pretrain_steps: int = 10_000
     """auxiliary updates on the random-phase transitions before the first rollout"""
     ofe_lr: float = 3e-4
@@ -105,7 +106,7 @@ class Args:
     ofe_buffer_size: int = 1_000_000
     """capacity of the OFENet's own replay of past transitions"""
     no_aux: bool = False
-    """ablation: no auxiliary loss; the critics' loss trains the OFENet"""
+    """ablation: no auxiliary loss; the critic's loss trains the OFENet"""
     no_bn: bool = False
     """ablation: no BatchNorm in the OFENet"""
     freeze_ofe: bool = False
@@ -123,10 +124,10 @@ class Args:
     critic_input: Literal["z_o", "obs"] = "z_o"
     """what the critic reads: z_o (the paper's), or only the normalised observation"""
     value_epochs: int | None = None
-    """passes of the value loss over each rollout, the first of the --update-epochs passes (default: all of them,
+    """passes of the value loss over each rollout, the first of the --update-epochs passes (None: all of them,
     as in the release)"""
     ofe_updates_per_rollout: int | None = None
-    """auxiliary updates after each rollout, before PPO's epochs (default: --horizon, as in the release)"""
+    """auxiliary updates after each rollout, before PPO's epochs (None: --horizon, as in the release)"""
     ofe_pretrain_normalized: bool = False
     """fit the normaliser to the random phase's observations, then pre-train the OFENet on normalised ones (the
     release pre-trains on raw observations and then feeds normalised ones)"""
@@ -139,7 +140,7 @@ class Args:
     capture_video: bool = False
     """film the first episode of every evaluation into videos/step<N>.mp4 in the run directory (the [video] extra)"""
     output_dir: str | None = None
-    """run directory (default: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
+    """run directory (None: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
     checkpoint_frequency: int = 50_000
     """steps between checkpoints of the whole training state, at rollout ends (0: none); the OFENet's replay
     dominates their size, (2 obs_dim + act_dim + 2) x 4 bytes a transition: 108 MB for Hopper at 1M"""

@@ -14,7 +14,7 @@ import math
 import os
 import time
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
@@ -38,7 +38,8 @@ class Args:
     """environment steps in all, the random phase included"""
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """name of the experiment, used in the default output directory"""
-    torch_deterministic: bool = True
+    # a flag of --no- form: its help shows the flag's default (not given), not the field's True
+    torch_deterministic: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
     """--no-torch-deterministic lets PyTorch pick non-deterministic algorithms (by default it uses deterministic
     ones: the same seed gives the same results on CPU)"""
     cuda: bool = False
@@ -90,7 +91,7 @@ class Args:
     ofe_block: Literal["densenet", "mlp", "resnet"] = "densenet"
     """connectivity: MLP-DenseNet (the paper's), plain MLP, or MLP-ResNet (two layers per block)"""
     ofe_target_dim: int | None = None
-    """entries of the next observation to predict (default: all but trailing contact forces)"""
+    """entries of the next observation to predict (None: all but trailing contact forces)"""
     ofe_pretrain_steps: int = 10_000
     """auxiliary updates on the random-phase transitions before the agent starts"""
     ofe_lr: float = 3e-4
@@ -116,7 +117,7 @@ class Args:
     log_frequency: int = 1_000
     """steps between loss logs (and non-finite checks)"""
     output_dir: str | None = None
-    """run directory (default: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
+    """run directory (None: runs/{env_id}__{exp_name}__{seed}__{unix time})"""
     checkpoint_frequency: int = 50_000
     """steps between checkpoints of the whole training state (0: none); the replay dominates their size, (2 obs_dim +
     act_dim + 2) x 4 bytes a transition: 108 MB for Hopper, 0.9 GB for Ant (111-d), 3.1 GB for Humanoid at 1M"""

@@ -19,6 +19,7 @@ import math
 import os
 import sys
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import pandas as pd
@@ -512,14 +513,14 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
 
 @dataclass
 class Args:
-    results_dir: tyro.conf.Positional[str]
+    results_dir: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="RESULTS_DIR")]
     """a folder of runs (searched recursively for evaluations.csv)"""
     window: int = 100_000
     """steps of the actual score: each seed's mean step score over its last `window` steps"""
     bars: bool = False
     """also a bar chart of actual scores (scores.png)"""
     title: str = ""
-    """the report's title (default: the folder's name)"""
+    """the report's title (empty: the folder's name)"""
 
 
 def main(args: Args) -> int:

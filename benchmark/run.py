@@ -39,13 +39,13 @@ class Args:
     envs: tuple[str, ...] | None = None
     """tasks to run instead of the suite's (any Gymnasium ids)"""
     methods: tuple[str, ...] | None = None
-    """methods of the suite to run (keys of benchmark/suites.py's METHODS; default all of the suite's)"""
+    """methods of the suite to run (keys of benchmark/suites.py's METHODS; None: all of the suite's)"""
     seeds: tuple[int, ...] | None = None
-    """seeds to run (default 1 to the suite's count)"""
+    """seeds to run (None: 1 to the suite's count)"""
     total_timesteps: int | None = None
     """steps per run instead of the suite's, to scale a suite down"""
     results_dir: str | None = None
-    """where the runs and the report go (default benchmark/results/<suite>)"""
+    """where the runs and the report go (None: benchmark/results/<suite>)"""
     dry_run: bool = False
     """print the plan (every command, shell-quoted, and the estimated CPU-hours and disk) and run nothing"""
     keep_checkpoints: bool = False
@@ -55,7 +55,7 @@ class Args:
     launcher: Literal["local", "ray"] = "local"
     """local processes, or tasks of a Ray cluster (pip install -e '.[ray]')"""
     ray_address: str | None = None
-    """the Ray cluster to join (default: a new local Ray instance)"""
+    """the Ray cluster to join (None: a new local Ray instance)"""
     extra: tyro.conf.Suppress[tuple[str, ...]] = ()
     """flags given after `--`, added to every run's command line"""
 

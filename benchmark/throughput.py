@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass
+from typing import Annotated
 
 import tyro
 
@@ -45,7 +46,8 @@ class Args:
     """task of the main table"""
     scripts: tuple[str, ...] = ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")
     """scripts of the main table"""
-    compile: bool = True
+    # a flag of --no- form: its help shows the flag's default (not given), not the field's True
+    compile: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
     """--no-compile leaves out the --compile configurations (by default they are timed too)"""
     scaling: bool = False
     """time sac_ofe.py against observation size, OFENet depth and OFENet width instead"""

@@ -11,18 +11,19 @@ import json
 import os
 import sys
 from dataclasses import dataclass
+from typing import Annotated
 
 import tyro
 
 
 @dataclass
 class Args:
-    results_dir: tyro.conf.Positional[str]
+    results_dir: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="RESULTS_DIR")]
     """a folder of runs (searched recursively)"""
     tags: tuple[str, ...] = ("losses/approx_kl", "losses/clipfrac", "losses/entropy")
     """the TensorBoard scalars to average"""
     out: str | None = None
-    """the CSV to write (default: <results_dir>/update_stats.csv)"""
+    """the CSV to write (None: <results_dir>/update_stats.csv)"""
 
 
 def scalars(run_dir: str, tags: tuple) -> dict:

@@ -21,9 +21,10 @@ COPIES = {
     "Agent.modules": {SAC, ML}, "Agent.optimizers": {SAC, TD3}, "Agent.state_dict": {SAC, ML},
     "Agent.load_state_dict": {SAC, ML},
 }
-# Flags of one name that mean something else per script, by design (the algorithms' own settings).
+# Flags of one name that mean something else per script, by design (the algorithms' own settings; PPO's no-aux
+# trains the OFENet through its one critic).
 DIFFERENT_FLAGS = {"batch_size", "learning_starts", "learning_rate", "hidden_dim", "gamma", "ofe_pretrain_steps",
-                   "same_params", "checkpoint_frequency"}
+                   "same_params", "checkpoint_frequency", "no_aux"}
 
 
 def definitions(path):

@@ -65,7 +65,7 @@ def test_a_flag_that_defaults_to_on_describes_its_no_flag(path):
     tree = ast.parse(open(os.path.join(ROOT, path)).read())
     (args,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
     for i, node in enumerate(args.body):
-        if isinstance(node, ast.AnnAssign) and ast.unparse(node.annotation) == "bool" and \
+        if isinstance(node, ast.AnnAssign) and ast.unparse(node.annotation).startswith(("bool", "Annotated[bool")) and \
                 isinstance(node.value, ast.Constant) and node.value.value is True:
             flag = "--no-" + node.target.id.replace("_", "-")
             assert args.body[i + 1].value.value.startswith(flag), f"{path}: the help of {flag}"
