@@ -1,4 +1,4 @@
-"""Score, check or film a trained run from its model.pt alone.
+"""Score, check or film a trained run from its model.pt alone (a killed run: from its last checkpoint).
 
     python evaluate.py RUN_DIR                               # 10 episodes of the deterministic policy
     python evaluate.py RUN_DIR --episodes 20 --seed 3 --stochastic
@@ -8,7 +8,8 @@
 The env is rebuilt from the run's saved env_id and env_kwargs, the networks from the saved sizes, with the classes
 of the script that made the run (sac_ofe.py, td3_ofe.py, ppo_ofe.py or ml_sac.py, beside this file): that is the
 one place where a file of this project loads a script, and it runs none of its training code. PPO's observation
-normaliser comes with model.pt and stays frozen. The result goes to RUN_DIR/evaluate.json.
+normaliser comes with model.pt and stays frozen. A run killed before its end has no model.pt: its checkpoint.pt's
+networks are scored instead, and the output says so. The result goes to RUN_DIR/evaluate.json.
 """
 
 import csv
@@ -62,16 +63,37 @@ def load_script(name: str):
     return module
 
 
-def load_agent(run_dir: str):
-    """(the script's module, its Agent with model.pt's weights on the CPU, the run's Args, model.pt's contents)."""
-    path = os.path.join(run_dir, "model.pt")
-    if not os.path.isfile(path):
-        ru.fail(f"no model.pt in {run_dir}: the run has not finished (or this is not a run directory)")
+def from_checkpoint(path: str) -> dict:
+    """What model.pt would hold, from a killed run's checkpoint: its networks and arguments, and the sizes that
+    model.pt records, from the task as the script computes them."""
     try:
-        model = torch.load(path, map_location="cpu", weights_only=True)
-        model["args"], model["obs_dim"]
+        state = torch.load(path, map_location="cpu", weights_only=False)  # ours: it holds the RNGs' states
+        args, modules, step = state["args"], state["agent"]["modules"], state["step"]
     except Exception as e:  # a truncated or foreign file fails in many ways
         ru.fail(f"cannot read {path} ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
+    env = ru.make_env(args["env_id"], json.loads(args["env_kwargs"]))
+    target_dim = ru.target_dim_for(env, args["ofe_target_dim"]) if "ofe_target_dim" in args else None
+    model = {"args": args, "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
+             "target_dim": target_dim, "checkpoint_step": step, **modules}
+    env.close()
+    return model
+
+
+def load_agent(run_dir: str):
+    """(the script's module, its Agent with the run's weights on the CPU, the run's Args, model.pt's contents or the
+    checkpoint's, with its step as checkpoint_step, where the run has no model.pt)."""
+    path, checkpoint = os.path.join(run_dir, "model.pt"), os.path.join(run_dir, "checkpoint.pt")
+    if os.path.isfile(path):
+        try:
+            model = torch.load(path, map_location="cpu", weights_only=True)
+            model["args"], model["obs_dim"]
+        except Exception as e:  # a truncated or foreign file fails in many ways
+            ru.fail(f"cannot read {path} ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
+    elif os.path.isfile(checkpoint):
+        path, model = checkpoint, from_checkpoint(checkpoint)
+    else:
+        ru.fail(f"no model.pt in {run_dir}, and no checkpoint.pt: not a run directory, or a run that stopped before "
+                "its first checkpoint")
     name = script_of(model)
     script = load_script(name)
     try:
@@ -107,7 +129,21 @@ def main(args: Args) -> dict:
             ru.fail(f"--{name} must be positive, not {getattr(args, name)}")
     if args.check and (args.stochastic or args.capture_video):
         ru.fail("--check replays the run's own deterministic evaluation: it takes no --stochastic or --capture-video")
+    video_dir = args.video_dir or os.path.join(args.run_dir, "videos")
+    if args.capture_video:  # before any episode is played: refused after them, their frames would be lost
+        existing = os.path.abspath(video_dir)
+        while not os.path.exists(existing):
+            existing = os.path.dirname(existing)
+        if not os.path.isdir(existing):
+            ru.fail(f"cannot write videos to {video_dir}: {existing} is a file (see --video-dir)")
     script, agent, run_args, model = load_agent(args.run_dir)
+    step = model.get("checkpoint_step")
+    if step is not None and args.check:
+        ru.fail(f"--check replays the last evaluation of model.pt's policy, and {args.run_dir} has no model.pt, only "
+                f"a checkpoint (step {step})")
+    if step is not None:
+        print(f"{args.run_dir}: no model.pt (the run did not finish): evaluating its last checkpoint, step {step} of "
+              f"{run_args.total_timesteps}", flush=True)
     torch.manual_seed(args.seed)
     if args.check:
         last = last_evaluation(args.run_dir)
@@ -120,7 +156,6 @@ def main(args: Args) -> dict:
         reason = ru.video_backend()
         if reason:
             ru.fail(f"--capture-video: {reason}")
-        video_dir = args.video_dir or os.path.join(args.run_dir, "videos")
         videos = {i: os.path.join(video_dir, f"episode{i}.mp4") for i in range(episodes)}
     envs = [ru.make_env(run_args.env_id, json.loads(run_args.env_kwargs), render=videos is not None)
             for _ in range(episodes)]
@@ -130,7 +165,8 @@ def main(args: Args) -> dict:
         env.close()
     result = {"return_mean": float(returns.mean()), "return_std": float(returns.std()),
               "length_mean": float(lengths.mean()), "episodes": episodes, "seeds": seeds,
-              "deterministic": deterministic, "model": os.path.abspath(os.path.join(args.run_dir, "model.pt")),
+              "deterministic": deterministic, "checkpoint_step": step,
+              "model": os.path.abspath(os.path.join(args.run_dir, "model.pt" if step is None else "checkpoint.pt")),
               "script": script_of(model), "env_id": run_args.env_id, "videos": sorted((videos or {}).values()),
               "versions": ru.versions()}
     if args.check:
@@ -141,8 +177,11 @@ def main(args: Args) -> dict:
     ru.atomic_write(os.path.join(args.run_dir, "evaluate.json"),
                     lambda f: f.write(json.dumps(result, indent=2).encode()))
     mode = "deterministic" if deterministic else "stochastic"
-    print(f"{args.run_dir}: {run_args.env_id}, {episodes} episodes ({mode}): return {result['return_mean']:.1f} +- "
-          f"{result['return_std']:.1f}, length {result['length_mean']:.0f}")
+    print(f"{args.run_dir}: {run_args.env_id}, {episodes} episode{'s' if episodes > 1 else ''} ({mode}): return "
+          f"{result['return_mean']:.1f} +- {result['return_std']:.1f}, length {result['length_mean']:.0f}")
+    if videos:
+        print(f"video: {videos[0]}" if episodes == 1 else f"videos: {os.path.join(video_dir, 'episode<i>.mp4')}, "
+              f"i = 0 to {episodes - 1}")
     if args.check:
         c = result["check"]
         if not c["match"]:

@@ -151,3 +151,47 @@ def test_evaluate_loads_no_training_code():
     """evaluate.py reads a script's classes; main() must not run on import."""
     src = open(os.path.join(ROOT, "evaluate.py")).read()
     assert "exec_module" in src and ".main(" not in src
+
+
+def test_a_killed_run_is_scored_from_its_last_checkpoint_and_says_so(tmp_path):
+    killed, finished = tmp_path / "killed", tmp_path / "finished"
+    flags = [*TINY_ARGS["ppo_ofe.py"], "--checkpoint-frequency", "100"]
+    run_script("ppo_ofe.py", "--output-dir", killed, *flags)
+    os.remove(killed / "model.pt")  # what a run killed after its checkpoint at step 200 leaves
+    # the same run, ended at that checkpoint: its model.pt holds the checkpoint's networks
+    run_script("ppo_ofe.py", "--output-dir", finished, *flags, "--total-timesteps", "200")
+    proc = run_script("evaluate.py", killed, "--episodes", "2")
+    assert f"{killed}: no model.pt (the run did not finish): evaluating its last checkpoint, step 200 of 300" in \
+        proc.stdout.splitlines()
+    from_checkpoint = read_json(killed / "evaluate.json")
+    assert from_checkpoint["checkpoint_step"] == 200 and from_checkpoint["model"] == str(killed / "checkpoint.pt")
+    run_script("evaluate.py", finished, "--episodes", "2")
+    from_model = read_json(finished / "evaluate.json")
+    assert from_model["checkpoint_step"] is None and from_model["model"] == str(finished / "model.pt")
+    assert from_checkpoint["return_mean"] == from_model["return_mean"]
+    assert "model.pt's policy" in one_error_line(run_script("evaluate.py", killed, "--check", check=False))
+
+
+def test_a_video_dir_under_a_file_is_refused_before_any_episode(tmp_path):
+    (tmp_path / "a-file").write_text("")
+    for video_dir in (tmp_path / "a-file", tmp_path / "a-file" / "videos"):
+        # no run at all here: the refusal comes before the run is even read
+        error = one_error_line(run_script("evaluate.py", tmp_path, "--capture-video", "--video-dir", video_dir,
+                                          check=False))
+        assert error == f"evaluate.py: error: cannot write videos to {video_dir}: {tmp_path / 'a-file'} is a file " \
+                        "(see --video-dir)"
+
+
+def test_one_episode_is_one_episode_and_the_video_is_named(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
+    if ru.video_backend():
+        pytest.fail(f"no headless rendering here: {ru.video_backend()}")
+    run_dir = tmp_path / "run"
+    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--no-ofe")
+    proc = run_script("evaluate.py", run_dir, "--episodes", "1", "--capture-video")
+    lines = proc.stdout.splitlines()
+    assert any(" 1 episode (deterministic): return " in line for line in lines)
+    assert f"video: {run_dir / 'videos' / 'episode0.mp4'}" in lines and (run_dir / "videos" / "episode0.mp4").exists()
+    proc = run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video", "--video-dir", tmp_path / "v")
+    assert " 2 episodes (deterministic)" in proc.stdout
+    assert f"videos: {tmp_path / 'v' / 'episode<i>.mp4'}, i = 0 to 1" in proc.stdout.splitlines()
