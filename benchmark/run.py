@@ -15,6 +15,7 @@ no work. A run that finishes removes its checkpoint.pt (--keep-checkpoints keeps
 suite's would fill about 160 GiB.
 """
 
+import importlib
 import json
 import os
 import shlex
@@ -68,6 +69,22 @@ def results_folder(args: Args) -> str:
     return os.path.abspath(args.results_dir or os.path.join(launch.ROOT, "benchmark", "results", args.suite))
 
 
+def check_env(env_id: str):
+    """Refuse a task Gymnasium does not know, before planning runs of it (importing its module first, as gym.make
+    does for 'module:Task-v0')."""
+    import gymnasium as gym
+
+    module, _, name = env_id.rpartition(":")
+    try:
+        if module:
+            importlib.import_module(module)
+        gym.spec(name)
+    except ImportError as e:
+        fail(f"cannot import the module of {env_id!r} in --envs: {e}")
+    except gym.error.Error as e:
+        fail(f"unknown task {env_id!r} in --envs: {e}")
+
+
 def plan(args: Args) -> list:
     """Every run of the (filtered) suite: its command line, directory and target steps."""
     suite = suites.SUITES[args.suite]
@@ -78,7 +95,16 @@ def plan(args: Args) -> list:
         fail("--seeds must be positive")
     if args.total_timesteps is not None and args.total_timesteps < 1:
         fail("--total-timesteps must be positive")
+    if args.workers < 0:
+        fail(f"--workers must not be negative (0: one per core), not {args.workers}")
     results_dir = results_folder(args)
+    existing = results_dir
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        fail(f"--results-dir {results_dir}: {existing} is a file")
+    for env_id in args.envs or ():
+        check_env(env_id)
     steps = args.total_timesteps or suite.total_timesteps
     runs = []
     for env_id in args.envs or suite.envs:
@@ -96,13 +122,23 @@ def plan(args: Args) -> list:
                            "--seed", str(seed), "--exp-name", key.replace("-", "_"),
                            "--total-timesteps", str(steps), "--checkpoint-frequency", str(suite.checkpoint_frequency),
                            "--threads", "1", *flags, "--output-dir", run_dir]
-                dims = env_dims(env_id, flags)
                 runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
                              "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
                              "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,
-                             "cost_s": steps / suites.estimated_sps(method),
-                             "checkpoint_bytes": suites.checkpoint_bytes(method.script, flags, steps, *dims)
-                             if dims and suite.checkpoint_frequency else 0 if dims else None})
+                             "cost_s": steps / suites.estimated_sps(method), "flags": flags,
+                             "random_steps": suites.random_steps(method.script, flags)})
+    # Refused here, not scaled to the budget: the random phase is part of what a suite compares, and a run
+    # that is all random phase would only fail, once per run.
+    short = [run for run in runs if run["random_steps"] >= run["steps"]]
+    if short:
+        longest = max(run["random_steps"] for run in short)
+        fail(f"--total-timesteps {steps} is not above the random phase (--learning-starts) of {len(short)} of the "
+             f"{len(runs)} runs, up to {longest} steps (e.g. {short[0]['key']}): pass a --total-timesteps above "
+             f"{longest}, or give every run a shorter one after --, e.g. -- --learning-starts {max(1, steps // 5)}")
+    for run in runs:
+        dims = env_dims(run["env_id"], run["flags"])
+        run["checkpoint_bytes"] = suites.checkpoint_bytes(run["script"], run.pop("flags"), steps, *dims) \
+            if dims and suite.checkpoint_frequency else 0 if dims else None
     return runs
 
 
@@ -235,7 +271,9 @@ def main(args: Args) -> int:
     if args.dry_run:  # what will run, quoted to paste into a shell
         for run in runs:
             state = states[run["key"]]
-            print(f"[{state}] {shlex.join(run['command'] if state == 'finished' else final_command(run, state))}")
+            # the state on a comment line of its own: the command's line pastes into a shell whole
+            print(f"# {run['key']}: {state}")
+            print(shlex.join(run["command"] if state == "finished" else final_command(run, state)))
         return 0
     failures = launch_and_summarize(args, runs, todo, states, workers) if todo else {}
     report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),

@@ -135,6 +135,18 @@ def estimated_sps(method: Method) -> float:
     return (EST_SPS_RAW if raw else EST_SPS).get(method.script, 30)
 
 
+# Every script's default --learning-starts (tests/test_benchmark.py compares them).
+LEARNING_STARTS = 10_000
+
+
+def random_steps(script: str, flags) -> int:
+    """The steps of uniformly random actions a run begins with: its --learning-starts, except for PPO without an
+    OFENet to pre-train, which has no random phase."""
+    if script == "ppo_ofe.py" and any(f in flags for f in ("--no-ofe", "--same-params", "--no-aux")):
+        return 0
+    return flag_value(flags, "--learning-starts", LEARNING_STARTS)
+
+
 def flag_value(flags, flag: str, default: int) -> int:
     """The last value given to a flag (the scripts' parser keeps the last), or the default."""
     flags = list(flags)

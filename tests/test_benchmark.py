@@ -92,24 +92,29 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
 
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
-    proc = harness("--suite", "smoke", "--methods", "sac", "--seeds", 1, "--envs", "Hopper-v4", "Hoper-v4",
+    # a task that exists, with discrete actions, which the script refuses when its run starts
+    proc = harness("--suite", "smoke", "--methods", "sac", "--seeds", 1, "--envs", "Hopper-v4", "CartPole-v1",
                    "--results-dir", results, check=False)
     assert proc.returncode == 1
-    assert "1 of 2 runs failed" in proc.stderr and "Did you mean: `Hopper`" in proc.stderr
+    assert "1 of 2 runs failed" in proc.stderr and "Discrete action space" in proc.stderr
     assert len(read_csv(results / "Hopper-v4" / "sac" / "seed1" / "evaluations.csv")) == 3
     failures = read_json(results / "summary.json")["failures"]
-    assert list(failures) == ["Hoper-v4/sac/seed1"] and "Hoper" in failures["Hoper-v4/sac/seed1"]["log_tail"]
+    assert list(failures) == ["CartPole-v1/sac/seed1"] and "Box" in failures["CartPole-v1/sac/seed1"]["log_tail"]
 
 
 def planned(stdout):
-    """The dry run's commands, each split as a POSIX shell splits the line pasted."""
-    return [shlex.split(line.split("] ", 1)[1]) for line in stdout.splitlines() if line.startswith("[")]
+    """The dry run's commands, each split as a POSIX shell splits the line pasted: after the plan's summary, each
+    run is a comment line with its state and a line with its command, whole."""
+    lines = stdout.splitlines()[1:]
+    assert len(lines) % 2 == 0 and all(line.startswith("# ") for line in lines[::2]), lines[:4]
+    return [shlex.split(line) for line in lines[1::2]]
 
 
 def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path):
     proc = harness("--suite", "paper", "--dry-run", "--results-dir", tmp_path)
     assert "200 runs" in proc.stdout and "CPU-hours" in proc.stdout and "GiB with --keep-checkpoints" in proc.stdout
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("[new]")]
+    assert sum(line.startswith("# ") and line.endswith(": new") for line in proc.stdout.splitlines()) == 200
+    lines = [line for line in proc.stdout.splitlines() if line.startswith(shlex.quote(sys.executable) + " ")]
     assert len(lines) == 200
     commands = planned(proc.stdout)
     assert all(c[0] == sys.executable and c[-1] == "--overwrite" for c in commands)
@@ -119,7 +124,7 @@ def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(t
     assert all(c[c.index("--ofe-layers") + 1] == "8" for c in commands if "Humanoid-v4" in c
                and c[1].endswith("ppo_ofe.py") and "--no-ofe" not in c)
     # pasted into bash, the line gives the same words: the JSON stays one argument
-    line = next(line for line in lines if "Ant-v4" in line).split("] ", 1)[1]
+    line = next(line for line in lines if "Ant-v4" in line)
     words = subprocess.run(["bash", "-c", f"printf '%s\\n' {line}"], capture_output=True, text=True).stdout
     assert '{"use_contact_forces": true}' in words.splitlines()
     # one exp_name per method, as CleanRL names its runs
@@ -190,3 +195,43 @@ def test_throughput_quick_mode_times_every_script(tmp_path):
                             "ppo_ofe.py raw", "ml_sac.py model net 1/3"}
     assert all(r["sps_median"] > 0 and r["peak_mib"][0] > 100 for r in results.values())
     assert "| sac_ofe.py OFE |" in (tmp_path / "throughput.md").read_text()
+
+
+def test_the_plan_refuses_what_cannot_run(tmp_path):
+    """Bad input to the harness: one line and a non-zero exit, before any run is planned or started."""
+    (tmp_path / "a-file").write_text("")
+    results = ("--results-dir", tmp_path / "results")
+    for args, message in (
+            (("--workers", -1, *results), "--workers must not be negative (0: one per core), not -1"),
+            (("--results-dir", tmp_path / "a-file"), f"{tmp_path / 'a-file'}: {tmp_path / 'a-file'} is a file"),
+            (("--results-dir", tmp_path / "a-file" / "smoke"), f": {tmp_path / 'a-file'} is a file"),
+            (("--envs", "Hopper-v4", "Foo-v0", *results),
+             "unknown task 'Foo-v0' in --envs: Environment `Foo` doesn't exist."),
+            (("--envs", "Hopper-v9", *results), "unknown task 'Hopper-v9' in --envs: Environment version `v9`")):
+        for dry_run in (("--dry-run",), ()):  # the dry run first: without the refusal, the real run would start
+            proc = harness("--suite", "smoke", *args, *dry_run, check=False)
+            errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+            assert proc.returncode != 0 and "Traceback" not in proc.stderr and len(errors) == 1, (args, proc.stderr)
+            assert errors[0].startswith("run.py: error: ") and message in errors[0], (args, errors)
+            assert proc.stdout == ""
+    assert os.listdir(tmp_path) == ["a-file"]
+
+
+def test_a_budget_within_the_random_phase_is_refused_with_the_flags_that_fix_it(tmp_path):
+    proc = harness("--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir", tmp_path, check=False)
+    assert proc.returncode != 0 and proc.stdout == ""
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "run.py: error: --total-timesteps 1500 is not above the random phase (--learning-starts) of 12 of the 12 "
+        "runs, up to 5000 steps (e.g. HalfCheetah-v4/sac-ofe/seed1): pass a --total-timesteps above 5000, or give "
+        "every run a shorter one after --, e.g. -- --learning-starts 300")
+    # the fix it names plans runs that learn
+    commands = planned(harness("--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir", tmp_path,
+                               "--", "--learning-starts", 300).stdout)
+    assert len(commands) == 12 and all(c[-5:-3] == ["--learning-starts", "300"] for c in commands)
+    # PPO without an OFENet has no random phase; with one, the scripts' default random phase counts
+    ppo = harness("--suite", "ppo", "--methods", "ppo", "--total-timesteps", 5000, "--dry-run", check=False)
+    assert ppo.returncode == 0
+    ofe = harness("--suite", "ppo", "--methods", "ppo-ofe", "--total-timesteps", 5000, "--dry-run", check=False)
+    assert "up to 10000 steps" in ofe.stderr
+    assert all(load_script(s).Args().learning_starts == suites.LEARNING_STARTS
+               for s in ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"))
