@@ -10,7 +10,8 @@ measure (the highest, over evaluation steps, of the mean step score across seeds
 Agarwal et al. (NeurIPS 2021) recommend: the interquartile mean of normalised scores and the
 probability of improvement P(OFE > raw), with stratified-bootstrap intervals, and a performance
 profile. Every evaluation of every seed is also written in long format. A missing or corrupt
-evaluations.csv is reported and skipped, never fatal.
+evaluations.csv is reported and skipped, never fatal. A seed run more than once is one sample: the run
+that reached the most steps is kept (then the newest), and one line names the others.
 """
 
 import functools
@@ -98,6 +99,30 @@ def load_runs(results_dir: str) -> tuple:
             continue
         runs.append(Run(root, env_id, label, algo, role, int(seed), curve))
     return runs, problems
+
+
+def one_run_per_seed(runs: list, results_dir: str) -> tuple:
+    """One run per (task, method, seed), and a line naming the others (None if none). A seed run again is still
+    one sample: counted twice it would shrink the interval with no new information. Kept: the run that reached the
+    most steps, the fullest measure of that seed (its actual score covers the window the others stop short of);
+    between runs as long, the newest (its evaluations.csv written last), as a rerun usually replaces a run."""
+    groups = {}
+    for run in runs:
+        groups.setdefault((run.env_id, run.label, run.seed), []).append(run)
+    last_step = lambda r: int(r.curve["global_step"].iloc[-1])
+    newest = lambda r: os.path.getmtime(os.path.join(r.path, "evaluations.csv"))
+    dropped = []
+    for group in groups.values():
+        group.sort(key=lambda r: (last_step(r), newest(r), r.path), reverse=True)
+        dropped += [(r, group[0]) for r in group[1:]]
+    if not dropped:
+        return runs, None
+    gone = {id(r) for r, _ in dropped}
+    where = lambda r: os.path.relpath(r.path, results_dir)
+    line = (f"{len(dropped)} repeated run(s) of a seed left out, one run per (task, method, seed) kept, the one that "
+            "reached the most steps (then the newest): " +
+            "; ".join(f"{where(r)} ({last_step(r)} steps; kept {where(k)}, {last_step(k)})" for r, k in dropped))
+    return [r for r in runs if id(r) not in gone], line
 
 
 def cpu_name() -> str:
@@ -479,6 +504,8 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     """Write report.md, report.csv, ratios.csv, curves.csv, scores.csv, evaluations_long.csv, aggregates.csv,
     profile.csv and plots into results_dir; returns what it found."""
     runs, problems = load_runs(results_dir)
+    runs, repeated = one_run_per_seed(runs, results_dir)
+    problems += [repeated] if repeated else []
     for p in problems:
         print(f"report: {p}", file=sys.stderr)
     if not runs:

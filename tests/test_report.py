@@ -230,3 +230,34 @@ def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path):
         proc = report_cli(*args)
         assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr, (args, proc.stderr)
     assert "--window" in report_cli("--help").stdout
+
+
+def test_a_seed_run_again_is_one_sample_the_longest_run(tmp_path, capsys):
+    # Four runs of seed 1 (1500, 1500, 2000 and 2500 steps) and one of seed 2: two samples, not five.
+    for name, returns in (("a", [1.0, 2.0, 3.0]), ("b", [1.0, 2.0, 4.0]), ("c", [0.0, 1.0, 2.0, 3.0]),
+                          ("d", [5.0, 6.0, 7.0, 8.0, 9.0])):
+        write_run(tmp_path / name, "Hopper-v4", "SAC", "SAC", "raw", 1, returns,
+                  steps=[500 * (i + 1) for i in range(len(returns))])
+    write_run(tmp_path / "e", "Hopper-v4", "SAC", "SAC", "raw", 2, [1.0, 3.0, 5.0, 7.0, 9.0],
+              steps=[500, 1000, 1500, 2000, 2500])
+    os.utime(tmp_path / "d" / "evaluations.csv", (1_000_000_000, 1_000_000_000))  # the longest is not the newest
+    out = report.report(str(tmp_path), window=1000)
+    row = out["summary"].iloc[0]
+    assert row["seeds"] == 2 and row["final_step"] == 2500
+    # seed 1 is run d: steps 2000 and 2500 (the last 1000) score 8 and 9; seed 2's 7 and 9
+    assert row["actual_mean"] == pytest.approx((8.5 + 8.0) / 2)
+    assert sorted(out["scores"]["seed"]) == [1, 2]
+    (line,) = [p for p in out["problems"] if "repeated" in p]
+    assert line.startswith("3 repeated run(s) of a seed left out") and "kept d, 2500" in line
+    assert all(f"{name} (" in line for name in "abc") and "d (" not in line
+    assert f"report: {line}" in capsys.readouterr().err.splitlines()
+    assert line in (tmp_path / "report.md").read_text()
+
+
+def test_of_two_runs_of_a_seed_as_long_the_newest_is_kept(tmp_path):
+    for name, returns in (("old", [1.0, 2.0]), ("new", [3.0, 4.0])):
+        write_run(tmp_path / name, "Hopper-v4", "SAC", "SAC", "raw", 1, returns)
+    os.utime(tmp_path / "old" / "evaluations.csv", (1_000_000_000, 1_000_000_000))
+    out = report.report(str(tmp_path), window=100_000)
+    assert out["summary"].iloc[0]["seeds"] == 1 and out["summary"].iloc[0]["actual_mean"] == 3.5
+    assert "old (20000 steps; kept new, 20000)" in " ".join(out["problems"])
