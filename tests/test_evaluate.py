@@ -3,6 +3,9 @@ the units of the policies on a scaled action range; what the training scripts fi
 
 import math
 import os
+import shlex
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -195,3 +198,37 @@ def test_one_episode_is_one_episode_and_the_video_is_named(tmp_path):
     proc = run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video", "--video-dir", tmp_path / "v")
     assert " 2 episodes (deterministic)" in proc.stdout
     assert f"videos: {tmp_path / 'v' / 'episode<i>.mp4'}, i = 0 to 1" in proc.stdout.splitlines()
+
+
+def readme_blocks():
+    """The README's indented command blocks, each a list of its lines."""
+    blocks, block = [], []
+    for line in open(os.path.join(ROOT, "README.md")).read().splitlines() + [""]:
+        if line.startswith("    ") and not line.startswith("     "):
+            block.append(line.strip())
+        elif block:
+            blocks.append(block)
+            block = []
+    return blocks
+
+
+def test_the_readmes_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
+    """Its commands, word for word, from a folder that holds no results (the scripts read from the clone)."""
+    pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
+    if ru.video_backend():
+        pytest.fail(f"no headless rendering here: {ru.video_backend()}")
+    (block,) = [b for b in readme_blocks() if any("--capture-video" in line and "evaluate.py runs/" in line
+                                                  for line in b)]
+    assert len(block) == 2 and block[0].startswith("python ppo_ofe.py ")
+    out = []
+    for line in block:
+        words = shlex.split(line)
+        assert words[0] == "python" and not os.path.isabs(words[1])
+        env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
+        proc = subprocess.run([sys.executable, os.path.join(ROOT, words[1]), *words[2:]], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, f"{line}:\n{proc.stderr[-2000:]}"
+        out.append(proc.stdout)
+    video = "runs/film-example/videos/episode0.mp4"
+    assert f"video: {video}" in out[1].splitlines() and (tmp_path / video).stat().st_size > 1000
+    assert f"(`{video}`)" in open(os.path.join(ROOT, "README.md")).read()  # where the README says it goes
