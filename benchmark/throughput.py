@@ -171,6 +171,8 @@ def main(args: Args) -> int:
     if args.quick:
         args.steps, args.repeats, args.compile, args.horizon, args.threads = 200, 1, False, 200, 1
         args.scaling = False
+    if args.threads < 1:  # each run's OMP_NUM_THREADS and --threads: a count, not a default
+        raise SystemExit(f"throughput.py: error: --threads must be positive, not {args.threads}")
     if args.cleanrl_dir and not os.path.exists(os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")):
         raise SystemExit(f"throughput.py: error: no cleanrl/sac_continuous_action.py in {args.cleanrl_dir}")
     configs = scaling_configs(args) if args.scaling else main_configs(args)

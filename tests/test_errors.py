@@ -1,5 +1,6 @@
 """Bad input: one clear line, a non-zero exit, no traceback, and nothing built or lost before it."""
 
+import os
 import re
 
 import pytest
@@ -142,3 +143,12 @@ def test_evaluate_blames_mujoco_gl_not_the_model(tmp_path, monkeypatch):
     proc = run_script("evaluate.py", tmp_path, check=False)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert [line for line in proc.stderr.splitlines() if "error:" in line] == [f"evaluate.py: {MUJOCO_GL_ERROR}"]
+
+
+@pytest.mark.parametrize("script", ["arch_search.py", "benchmark/throughput.py"])
+def test_negative_threads_in_the_other_scripts_are_one_line(tmp_path, script):
+    proc = run_script(script, "--threads", "-1", "--output-dir" if script == "arch_search.py" else "--output",
+                      tmp_path / "out", check=False)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert errors == [f"{os.path.basename(script)}: error: --threads must be positive, not -1"]
