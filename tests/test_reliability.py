@@ -155,7 +155,6 @@ def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatc
 
     inits = []
     fake = mock.MagicMock()
-    fake.util.generate_id.side_effect = ["first-id", "second-id"]
     fake.init.side_effect = lambda **kw: inits.append(kw)
     monkeypatch.setitem(sys.modules, "wandb", fake)
     m = load_script("sac_ofe.py")
@@ -164,8 +163,9 @@ def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatc
     parse = lambda extra: tyro.cli(m.Args, args=[*flags, *extra], config=(tyro.conf.FlagCreatePairsOff,))
     m.main(parse(["--total-timesteps", "200"]))
     m.main(parse(["--total-timesteps", "300", "--resume"]))
-    assert [kw["id"] for kw in inits] == ["first-id", "first-id"] and all(kw["resume"] == "allow" for kw in inits)
-    assert (out / "wandb_id.txt").read_text() == "first-id"
+    ids = [kw["id"] for kw in inits]  # our own id (tests/test_tracking.py runs wandb itself, offline)
+    assert len(ids) == 2 and ids[0] == ids[1] and all(kw["resume"] == "allow" for kw in inits)
+    assert (out / "wandb_id.txt").read_text() == ids[0]
 
 
 def test_eta_waits_for_the_learning_phase(tmp_path):
