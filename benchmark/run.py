@@ -136,8 +136,9 @@ def plan(args: Args) -> list:
              f"{len(runs)} runs, up to {longest} steps (e.g. {short[0]['key']}): pass a --total-timesteps above "
              f"{longest}, or give every run a shorter one after --, e.g. -- --learning-starts {max(1, steps // 5)}")
     for run in runs:
-        dims = env_dims(run["env_id"], run["flags"])
-        run["checkpoint_bytes"] = suites.checkpoint_bytes(run["script"], run.pop("flags"), steps, *dims) \
+        flags = run.pop("flags")
+        dims = env_dims(run["env_id"], flags)
+        run["checkpoint_bytes"] = suites.checkpoint_bytes(run["script"], flags, steps, *dims) \
             if dims and suite.checkpoint_frequency else 0 if dims else None
     return runs
 
