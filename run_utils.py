@@ -15,6 +15,7 @@ import json
 import math
 import os
 import random
+import secrets
 import shutil
 import subprocess
 import sys
@@ -49,6 +50,12 @@ def one_line_errors(main):
     return wrapped
 
 
+# Flags that are fractions, and the range where each means something (a predicate that NaN fails too): tau 0 would
+# never move the target networks, and a clip of 1 or more would let the ratio's lower clip reach 0.
+RATES = {"gamma": ("[0, 1]", lambda x: 0 <= x <= 1), "tau": ("(0, 1]", lambda x: 0 < x <= 1),
+         "gae_lambda": ("[0, 1]", lambda x: 0 <= x <= 1), "clip_coef": ("(0, 1)", lambda x: 0 < x < 1)}
+
+
 def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_phase: str | None = None) -> dict:
     """The refusals every script shares, before anything is built; returns the env kwargs. `random_phase` names the
     flag of the random-action steps when the run has such a phase."""
@@ -72,9 +79,20 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
     for name in positive:
         if args[name] < 1:
             fail(f"{flag(name)} must be positive, not {args[name]}")
-    for name in ("seed", "checkpoint_frequency", *non_negative):
+    for name in ("seed", "checkpoint_frequency", "threads", *non_negative):
         if args[name] < 0:
             fail(f"{flag(name)} must not be negative, not {args[name]}")
+    for name, (interval, within) in RATES.items():
+        if name in args and not within(args[name]):
+            fail(f"{flag(name)} must lie in {interval}, not {args[name]}")
+    learns_aux = not (raw or args.get("no_aux"))  # the OFENet's minibatches come from the replay too
+    for buffer, batch in (("buffer_size", "batch_size"), ("buffer_size", "ofe_batch_size"),
+                          ("buffer_size", "ml_batch_size"), ("ofe_buffer_size", "ofe_batch_size")):
+        if "ofe" in batch and not learns_aux:
+            continue
+        if buffer in args and batch in args and args[buffer] < args[batch]:
+            fail(f"{flag(buffer)} ({args[buffer]}) must hold at least a minibatch ({flag(batch)} {args[batch]}): "
+                 "each minibatch would repeat the few transitions it keeps")
     if random_phase and args[random_phase] >= args["total_timesteps"]:
         fail(f"{flag(random_phase)} ({args[random_phase]}) must be below --total-timesteps "
              f"({args['total_timesteps']}): the run would act at random and train nothing")
@@ -84,7 +102,20 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
 
 
 # ---------------- environments ----------------
+def check_mujoco_gl():
+    """MuJoCo checks MUJOCO_GL when it is first imported and raises a RuntimeError that callers would take for
+    something else (a model that does not fit): name the variable and the values that work instead."""
+    try:
+        import mujoco  # noqa: F401
+    except RuntimeError as e:
+        if "MUJOCO_GL" not in str(e):
+            raise
+        fail(f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r} is not a MuJoCo rendering backend: set it to egl or "
+             "osmesa (headless), glfw (with a display), or unset it")
+
+
 def make_env(env_id: str, env_kwargs: dict, render: bool = False) -> gym.Env:
+    check_mujoco_gl()
     try:
         env = gym.make(env_id, **env_kwargs, **({"render_mode": "rgb_array"} if render else {}))
     except gym.error.Error as e:
@@ -372,11 +403,16 @@ RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda"
 def atomic_write(path: str, write):
     """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # a writer that fails leaves no temporary file behind either
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
 
 
 class EvaluationLog:
@@ -495,29 +531,42 @@ class Run:
         from torch.utils.tensorboard import SummaryWriter
 
         resumed = self.args["resume"]
+        if self.args["track"]:  # first: a wandb that fails to start leaves no result file to block the rerun
+            self.start_wandb(resumed)
         if config is not None:
-            with open(os.path.join(self.dir, "config.json"), "w") as f:
-                json.dump({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
-                           "versions": versions()}, f, indent=2)
-        if self.args["track"]:
-            import wandb
-
-            id_path = os.path.join(self.dir, "wandb_id.txt")  # a resumed run continues the same wandb run
-            if not os.path.exists(id_path):
-                atomic_write(id_path, lambda f: f.write(wandb.util.generate_id().encode()))
-            with open(id_path) as f:
-                run_id = f.read().strip()
-            wandb.init(project=self.args["wandb_project_name"], entity=self.args["wandb_entity"], id=run_id,
-                       resume="allow", sync_tensorboard=True, config=self.args, name=os.path.basename(self.dir),
-                       dir=self.dir)
+            text = json.dumps({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
+                               "versions": versions()}, indent=2)
+            atomic_write(os.path.join(self.dir, "config.json"), lambda f: f.write(text.encode()))
         # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
         self.writer = SummaryWriter(self.dir, purge_step=step + 1 if resumed else None)
         self.evaluations = EvaluationLog(os.path.join(self.dir, "evaluations.csv"), step if resumed else None)
         if self.video_off:
             print(f"--capture-video: {self.video_off}; training goes on without video", file=sys.stderr, flush=True)
         print(f"{self.dir}: {self.args['env_id']}, {description}", flush=True)
+        if resumed:
+            print(f"resuming from step {step} (the checkpoint's) to {self.args['total_timesteps']}", flush=True)
         self.learning_starts = learning_starts
         self.t_start, self.t_interval, self.step_interval = time.time() - self.wall_time, time.time(), step
+
+    def start_wandb(self, resumed: bool):
+        """wandb.init with an id of our own (wandb.util.generate_id is gone from wandb 0.31), kept in wandb_id.txt
+        once wandb has started, so that a resumed run continues the same wandb run."""
+        import wandb
+
+        id_path = os.path.join(self.dir, "wandb_id.txt")
+        if resumed and os.path.exists(id_path):
+            with open(id_path) as f:
+                run_id = f.read().strip()
+        else:  # 8 characters from [0-9a-f], as wandb's own ids are 8 from [0-9a-z]
+            run_id = secrets.token_hex(4)
+        try:
+            wandb.init(project=self.args["wandb_project_name"], entity=self.args["wandb_entity"], id=run_id,
+                       resume="allow", sync_tensorboard=True, config=self.args, name=os.path.basename(self.dir),
+                       dir=self.dir)
+        except Exception as e:  # no login, no network, a bad WANDB_MODE: wandb fails in many ways
+            fail(f"--track: wandb did not start ({type(e).__name__}: {' '.join(str(e).split())[:200]}); no result "
+                 "was written, so the same command runs again once wandb works, or without --track")
+        atomic_write(id_path, lambda f: f.write(run_id.encode()))
 
     def log(self, step: int, means: dict, where: str):
         """Losses to TensorBoard; a non-finite one ends the run, keeping the last good checkpoint."""
@@ -595,6 +644,10 @@ class Run:
         model = {"args": self.args, "versions": versions(), **model}
         atomic_write(os.path.join(self.dir, "model.pt"), lambda f: torch.save(model, f))
         self.writer.close()
+        if self.args["track"]:  # after the writer: the last TensorBoard events are synced first
+            import wandb
+
+            wandb.finish()
         for env in envs:
             env.close()
         return self.dir

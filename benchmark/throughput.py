@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass
+from typing import Annotated
 
 import tyro
 
@@ -45,7 +46,8 @@ class Args:
     """task of the main table"""
     scripts: tuple[str, ...] = ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")
     """scripts of the main table"""
-    compile: bool = True
+    # a flag of --no- form: its help shows the flag's default (not given), not the field's True
+    compile: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
     """--no-compile leaves out the --compile configurations (by default they are timed too)"""
     scaling: bool = False
     """time sac_ofe.py against observation size, OFENet depth and OFENet width instead"""
@@ -169,6 +171,8 @@ def main(args: Args) -> int:
     if args.quick:
         args.steps, args.repeats, args.compile, args.horizon, args.threads = 200, 1, False, 200, 1
         args.scaling = False
+    if args.threads < 1:  # each run's OMP_NUM_THREADS and --threads: a count, not a default
+        raise SystemExit(f"throughput.py: error: --threads must be positive, not {args.threads}")
     if args.cleanrl_dir and not os.path.exists(os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")):
         raise SystemExit(f"throughput.py: error: no cleanrl/sac_continuous_action.py in {args.cleanrl_dir}")
     configs = scaling_configs(args) if args.scaling else main_configs(args)

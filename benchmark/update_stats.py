@@ -12,6 +12,7 @@ import json
 import os
 import sys
 from dataclasses import dataclass
+from typing import Annotated
 
 import pandas as pd
 import tyro
@@ -19,14 +20,15 @@ import tyro
 
 @dataclass
 class Args:
-    results_dir: tyro.conf.Positional[str]
+    results_dir: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="RESULTS_DIR")]
     """a folder of runs (searched recursively)"""
     tags: tuple[str, ...] = ("losses/approx_kl", "losses/clipfrac", "losses/entropy")
     """the TensorBoard scalars to average"""
     out: str | None = None
-    """the CSV to write (default: <results_dir>/update_stats.csv)"""
+    """the CSV to write (None: <results_dir>/update_stats.csv)"""
     window: int | None = None
-    """also each run's score: its mean step score over its last `window` steps (as the report's actual score)"""
+    """also each run's score: its mean step score over its last `window` steps, as the report's actual score
+    (None: no score)"""
 
 
 def scalars(run_dir: str, tags: tuple) -> dict:
