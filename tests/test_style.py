@@ -1,8 +1,11 @@
 """The house rules a reader relies on: every flag documented, no script importing another."""
 
 import ast
+import importlib.util
+import itertools
 import os
 import re
+import shlex
 
 import pytest
 from conftest import ROOT
@@ -52,11 +55,110 @@ def test_readme_commands_are_the_ones_ci_runs():
     assert any("pip install --quiet torch==2.13.0" in line for line in ci)
 
 
-def test_readme_links_resolve():
-    text = open(os.path.join(ROOT, "README.md")).read()
-    targets = re.findall(r"\]\(([^)#:]+)\)", text)  # relative links and images, not URLs
-    missing = [t for t in targets if not os.path.exists(os.path.join(ROOT, t))]
-    assert targets and not missing, f"README links to missing files: {missing}"
+PAGES = ["README.md"] + sorted(os.path.join("docs", p) for p in os.listdir(os.path.join(ROOT, "docs"))
+                                if p.endswith(".md"))
+
+
+def prose(text):
+    """A page without its code: fenced blocks and inline code spans hold no links."""
+    text = re.sub(r"^```.*?^```", "", text, flags=re.S | re.M)
+    return re.sub(r"`[^`\n]*`", "", text)
+
+
+def anchors(text):
+    """The anchors GitHub gives a page's headings: lower case, punctuation dropped, spaces to hyphens, -1 on repeats."""
+    seen, out = {}, set()
+    for line in re.sub(r"^```.*?^```", "", text, flags=re.S | re.M).splitlines():
+        heading = re.match(r"#{1,6} (.+)", line)
+        if heading:
+            slug = re.sub(r"[^\w\- ]", "", heading.group(1).strip().lower()).replace(" ", "-")
+            out.add(f"{slug}-{seen[slug]}" if slug in seen else slug)
+            seen[slug] = seen.get(slug, 0) + 1
+    return out
+
+
+def links(page):
+    """The relative links and images of a page, as (target file relative to ROOT, anchor or None)."""
+    for target in re.findall(r"\]\(([^)\s]+)\)", prose(open(os.path.join(ROOT, page)).read())):
+        if re.match(r"[a-z]+:", target):  # a URL
+            continue
+        path, _, anchor = target.partition("#")
+        path = os.path.normpath(os.path.join(os.path.dirname(page), path)) if path else page
+        yield target, path, anchor or None
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_relative_links_resolve(page):
+    """Every relative link of the README and docs/ names a file that exists, and a heading of it for an anchor."""
+    broken = []
+    for target, path, anchor in links(page):
+        if not os.path.exists(os.path.join(ROOT, path)):
+            broken.append(target)
+        elif anchor and (not path.endswith(".md") or anchor not in anchors(open(os.path.join(ROOT, path)).read())):
+            broken.append(target)
+    assert not broken, f"{page} links to what is not there: {broken}"
+
+
+def test_every_docs_page_is_reached_from_the_readme():
+    reached, todo = set(), ["README.md"]
+    while todo:
+        page = todo.pop()
+        if page not in reached and os.path.exists(os.path.join(ROOT, page)):
+            reached.add(page)
+            todo += [path for _, path, _ in links(page) if path.endswith(".md")]
+    assert not set(PAGES) - reached, f"no link leads from README.md to {sorted(set(PAGES) - reached)}"
+
+
+def script_flags(path):
+    """The flags tyro makes of a script's Args: --field-name, and --no-field-name for a bool."""
+    tree = ast.parse(open(os.path.join(ROOT, path)).read())
+    (args,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
+    flags = {"--help"}
+    for node in args.body:
+        if isinstance(node, ast.AnnAssign):
+            name = node.target.id.replace("_", "-")
+            flags |= {f"--{name}", f"--no-{name}"} if ast.unparse(node.annotation) == "bool" else {f"--{name}"}
+    return flags
+
+
+def documented_commands(page):
+    """Every `python <script>` command of a page: in its code blocks, and in inline code."""
+    text = open(os.path.join(ROOT, page)).read()
+    lines = re.findall(r"`([^`\n]+)`", re.sub(r"^```.*?^```", "", text, flags=re.S | re.M))
+    for block in re.findall(r"^```.*?^```", text, flags=re.S | re.M):
+        lines += block.splitlines()
+    lines += [line for line in text.splitlines() if line.startswith("    ")]
+    for line in lines:
+        for command in re.split(r"&&|;", line):
+            if re.match(r"python3? \S+\.py", command.strip()):  # `[--no-ofe]`: an optional flag
+                words = shlex.split(command.replace("[", " ").replace("]", " "), comments=True)
+                yield command.strip(), words[1], words[2:]
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_documented_commands_name_real_scripts_flags_and_suites(page):
+    """A command of the README or docs/ runs a script that exists, with flags its Args has (after run.py's `--`,
+    flags of the scripts it runs), and suites and methods that benchmark/suites.py defines."""
+    spec = importlib.util.spec_from_file_location("suites", os.path.join(ROOT, "benchmark", "suites.py"))
+    suites = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(suites)
+    rl_flags = set().union(*(script_flags(s) for s in ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")))
+    wrong = []
+    for command, script, words in documented_commands(page):
+        if not os.path.exists(os.path.join(ROOT, script)):
+            wrong.append(f"{command}: no {script}")
+            continue
+        own, passed = (words[:words.index("--")], words[words.index("--") + 1:]) if "--" in words else (words, [])
+        flags = script_flags(script)
+        wrong += [f"{command}: {w}" for w in own if w.startswith("--") and w.split("=")[0] not in flags]
+        wrong += [f"{command}: {w}" for w in passed if w.startswith("--") and w.split("=")[0] not in rl_flags]
+        for i, w in enumerate(own[:-1]):
+            if w == "--suite" and own[i + 1] not in suites.SUITES and not own[i + 1].startswith("<"):  # <suite>
+                wrong.append(f"{command}: no suite {own[i + 1]}")
+            if w == "--methods":
+                names = list(itertools.takewhile(lambda m: not m.startswith("-"), own[i + 1:]))
+                wrong += [f"{command}: no method {m}" for m in names if m not in suites.METHODS]
+    assert not wrong, f"{page} documents commands that no longer hold: {wrong}"
 
 
 @pytest.mark.parametrize("path", SCRIPTS)
