@@ -161,6 +161,36 @@ def test_documented_commands_name_real_scripts_flags_and_suites(page):
     assert not wrong, f"{page} documents commands that no longer hold: {wrong}"
 
 
+PROJECT_SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py", "arch_search.py", "evaluate.py",
+                   "benchmark/run.py", "benchmark/report.py", "benchmark/throughput.py", "benchmark/update_stats.py",
+                   "benchmark/sb3_check.py"]
+NOT_A_FLAG = {"--cudagraphs"}  # named in docs/speed.md as not implemented
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_every_flag_named_in_the_docs_exists(page):
+    """A flag in the prose or tables (`--ofe-layers`), not only in commands, is some script's: a renamed flag
+    leaves no page behind."""
+    known = set().union(*(script_flags(s) for s in PROJECT_SCRIPTS)) | NOT_A_FLAG
+    named = {f for span in re.findall(r"`([^`\n]+)`", open(os.path.join(ROOT, page)).read())
+             for f in re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*[a-z0-9](?![\w*-])", span)}
+    assert not named - known, f"{page} names flags no script has: {sorted(named - known)}"
+
+
+def test_the_shared_flags_table_holds_for_every_rl_script():
+    """docs/reference.md's table of shared flags: each is a flag of SAC, TD3 and PPO, and of ML-SAC unless it is
+    about the OFENet (ML-SAC has its model network instead)."""
+    text = open(os.path.join(ROOT, "docs", "reference.md")).read()
+    table = text.split("## Flags every RL script shares")[1].split("\n\n")[1].splitlines()[2:]
+    flags = {f for row in table for f in re.findall(r"--[a-z][a-z0-9-]*", row.split("|")[1])}
+    ofenet = {f for f in flags if f.startswith(("--ofe-", "--no-ofe", "--no-aux", "--no-bn", "--freeze-ofe",
+                                                "--same-params"))}
+    assert len(flags) > 20 and {"--env-id", "--ofe-layers", "--resume"} <= flags
+    for script in ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"):
+        missing = flags - script_flags(script) - (ofenet if script == "ml_sac.py" else set())
+        assert not missing, f"docs/reference.md lists {sorted(missing)} as shared, {script} has no such flag"
+
+
 @pytest.mark.parametrize("path", SCRIPTS)
 def test_a_flag_that_defaults_to_on_describes_its_no_flag(path):
     """tyro shows a bool that defaults to True as --no-<name> only: its help must say what that flag does."""
