@@ -121,6 +121,14 @@ def script_flags(path):
     return flags
 
 
+def load_suites():
+    """benchmark/suites.py, plain data: the suites and methods a command may name."""
+    spec = importlib.util.spec_from_file_location("suites", os.path.join(ROOT, "benchmark", "suites.py"))
+    suites = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(suites)
+    return suites
+
+
 def documented_commands(page):
     """Every `python <script>` command of a page: in its code blocks, and in inline code."""
     text = open(os.path.join(ROOT, page)).read()
@@ -139,9 +147,7 @@ def documented_commands(page):
 def test_documented_commands_name_real_scripts_flags_and_suites(page):
     """A command of the README or docs/ runs a script that exists, with flags its Args has (after run.py's `--`,
     flags of the scripts it runs), and suites and methods that benchmark/suites.py defines."""
-    spec = importlib.util.spec_from_file_location("suites", os.path.join(ROOT, "benchmark", "suites.py"))
-    suites = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(suites)
+    suites = load_suites()
     rl_flags = set().union(*(script_flags(s) for s in ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")))
     wrong = []
     for command, script, words in documented_commands(page):
@@ -189,6 +195,14 @@ def test_the_shared_flags_table_holds_for_every_rl_script():
     for script in ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"):
         missing = flags - script_flags(script) - (ofenet if script == "ml_sac.py" else set())
         assert not missing, f"docs/reference.md lists {sorted(missing)} as shared, {script} has no such flag"
+
+
+def test_the_harness_page_lists_every_suite():
+    """docs/harness.md's table of suites has one row per suite of benchmark/suites.py, and no other."""
+    suites = load_suites()
+    text = open(os.path.join(ROOT, "docs", "harness.md")).read()
+    rows = re.findall(r"^\| `([a-z-]+)` \|", text.split("| suite | runs |")[1].split("\n\n")[0], flags=re.M)
+    assert sorted(rows) == sorted(suites.SUITES), f"docs/harness.md lists {rows}, suites.py has {list(suites.SUITES)}"
 
 
 @pytest.mark.parametrize("path", SCRIPTS)
