@@ -197,6 +197,26 @@ def test_the_shared_flags_table_holds_for_every_rl_script():
         assert not missing, f"docs/reference.md lists {sorted(missing)} as shared, {script} has no such flag"
 
 
+def numbers(text):
+    return set(re.findall(r"\d[\d.,]*\d|\d", text))
+
+
+def test_the_headline_table_says_what_its_pages_say():
+    """Each row of the README's table of results carries figures from the page it links: a number in the row
+    that its suite's page does not hold is a copy that drifted."""
+    text = open(os.path.join(ROOT, "README.md")).read()
+    table = [line for line in text.split("## Results so far")[1].split("\n## ")[0].splitlines()
+             if line.startswith("| `")]
+    assert len(table) >= 4
+    drifted = []
+    for row in table:
+        (page,) = re.findall(r"\]\((docs/[^)]+\.md)\)", row)
+        figures = numbers(re.sub(r"\[[^\]]*\]\([^)]*\)", "", row))  # the link aside
+        missing = figures - numbers(open(os.path.join(ROOT, page)).read())
+        drifted += [f"{'|'.join(row.split('|')[1:3])}: {sorted(missing)} not in {page}"] if missing else []
+    assert not drifted, f"the README's results table drifted from its pages: {drifted}"
+
+
 def test_the_harness_page_lists_every_suite():
     """docs/harness.md's table of suites has one row per suite of benchmark/suites.py, and no other."""
     suites = load_suites()
