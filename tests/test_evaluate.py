@@ -200,10 +200,14 @@ def test_one_episode_is_one_episode_and_the_video_is_named(tmp_path):
     assert f"videos: {tmp_path / 'v' / 'episode<i>.mp4'}, i = 0 to 1" in proc.stdout.splitlines()
 
 
-def readme_blocks():
-    """The README's indented command blocks, each a list of its lines."""
+DOC_PAGES = ["README.md"] + sorted(os.path.join("docs", p) for p in os.listdir(os.path.join(ROOT, "docs"))
+                                    if p.endswith(".md"))
+
+
+def command_blocks(page):
+    """A page's indented command blocks, each a list of its lines."""
     blocks, block = [], []
-    for line in open(os.path.join(ROOT, "README.md")).read().splitlines() + [""]:
+    for line in open(os.path.join(ROOT, page)).read().splitlines() + [""]:
         if line.startswith("    ") and not line.startswith("     "):
             block.append(line.strip())
         elif block:
@@ -212,13 +216,18 @@ def readme_blocks():
     return blocks
 
 
-def test_the_readmes_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
-    """Its commands, word for word, from a folder that holds no results (the scripts read from the clone)."""
+def test_the_docs_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
+    """Its commands, word for word, from a folder that holds no results (the scripts read from the clone).
+    The example lives on docs/reference.md (its evaluate/film section), which the README links."""
     pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
     if ru.video_backend():
         pytest.fail(f"no headless rendering here: {ru.video_backend()}")
-    (block,) = [b for b in readme_blocks() if any("--capture-video" in line and "evaluate.py runs/" in line
-                                                  for line in b)]
+    found = [(page, b) for page in DOC_PAGES for b in command_blocks(page)
+             if any("--capture-video" in line and "evaluate.py runs/" in line for line in b)]
+    assert [page for page, _ in found] == ["docs/reference.md"], \
+        f"one film example, on docs/reference.md: found on {[page for page, _ in found]}"
+    ((page, block),) = found
+    assert "](docs/reference.md)" in open(os.path.join(ROOT, "README.md")).read()  # the README leads to it
     assert len(block) == 2 and block[0].startswith("python ppo_ofe.py ")
     out = []
     for line in block:
@@ -231,4 +240,4 @@ def test_the_readmes_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
         out.append(proc.stdout)
     video = "runs/film-example/videos/episode0.mp4"
     assert f"video: {video}" in out[1].splitlines() and (tmp_path / video).stat().st_size > 1000
-    assert f"(`{video}`)" in open(os.path.join(ROOT, "README.md")).read()  # where the README says it goes
+    assert f"(`{video}`)" in open(os.path.join(ROOT, page)).read()  # where the page says it goes
