@@ -312,6 +312,8 @@ def read_scores(path: str) -> list:
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
             try:
+                if None in row or None in row.values():  # fields missing or too many: not a row as written
+                    raise ValueError
                 rows.append({"block": row["block"], "layers": int(row["layers"]), "activation": row["activation"],
                              "seed": int(row["seed"]), "test_loss": float(row["test_loss"]),
                              "train_loss": float(row["train_loss"]), "parameters": int(row["parameters"]),
@@ -319,16 +321,6 @@ def read_scores(path: str) -> list:
             except (TypeError, ValueError, KeyError):
                 print(f"scores: skipping an incomplete row of {path}: {row}", file=sys.stderr)
     return rows
-
-
-def append_score(path: str, row: dict):
-    new = not os.path.exists(path) or os.path.getsize(path) == 0
-    with open(path, "a") as f:
-        if new:
-            f.write(",".join(FIELDS) + "\n")
-        f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in FIELDS) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
 
 
 def rank(rows: list) -> list:
@@ -477,7 +469,7 @@ def main(args: Args) -> str:
         pool = multiprocessing.get_context("spawn").Pool(args.workers, load_data, (data_path, args.threads))
         results = pool.imap_unordered(train_one, work)
     for row in results:
-        append_score(scores_path, row)  # as each run ends: a killed search resumes where it stopped
+        ru.append_csv_row(scores_path, FIELDS, row)  # as each run ends: a killed search resumes where it stopped
         finished += 1
         eta = (time.time() - t0) / finished * (len(todo) - finished)
         print(f"[{len(jobs) - len(todo) + finished}/{len(jobs)}] {row['block']} {row['layers']} {row['activation']} "

@@ -379,15 +379,33 @@ def atomic_write(path: str, write):
     os.replace(tmp, path)
 
 
+def append_csv_row(path: str, fields: tuple, row: dict):
+    """Append one row to a CSV file, fsynced; a new or empty file gets the header first. A last line that a kill
+    cut short (no trailing newline) is cut off first: appended to, it would glue two rows into one bad row."""
+    with open(path, "a+b") as f:  # every write goes to the end; truncate() still works
+        f.seek(0)
+        text = f.read()
+        kept = text if text.endswith(b"\n") else text[: text.rfind(b"\n") + 1]
+        if len(kept) < len(text):
+            f.truncate(len(kept))
+        line = ",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in fields) + "\n"
+        f.write(("" if kept else ",".join(fields) + "\n").encode() + line.encode())
+        f.flush()
+        os.fsync(f.fileno())
+
+
 class EvaluationLog:
-    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go."""
+    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go,
+    and so does a row that a kill cut short."""
 
     def __init__(self, path: str, keep_until: int | None = None):
         self.path = path
         rows = []
         if keep_until is not None and os.path.exists(path):
             with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["global_step"]) <= keep_until]
+                # a row with fields missing (or extra) is one a kill cut short
+                rows = [r for r in csv.DictReader(f) if None not in r and None not in r.values()
+                        and r["global_step"].isdigit() and int(r["global_step"]) <= keep_until]
 
         def write(f):
             f.write((",".join(CSV_FIELDS) + "\n").encode())
@@ -396,10 +414,7 @@ class EvaluationLog:
         atomic_write(path, write)
 
     def append(self, row: dict):
-        with open(self.path, "a") as f:
-            f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in CSV_FIELDS) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+        append_csv_row(self.path, CSV_FIELDS, row)
 
 
 def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:

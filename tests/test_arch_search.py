@@ -83,15 +83,21 @@ def test_other_settings_in_the_same_directory_are_refused(tmp_path, search):
     assert len(read_csv(tmp_path / "out" / "scores.csv")) == 2
 
 
-def test_a_corrupt_cache_or_scores_row_is_redone(tmp_path, search):
-    search("--seeds", "1", "--layers", "2", "--activations", "tanh")
+def test_a_corrupt_cache_or_a_cut_scores_row_is_redone_and_ranked(tmp_path, search):
+    grid = ("--seeds", "1", "--layers", "2", "--activations", "tanh")  # mlp and densenet, one run each
+    search(*grid)
+    out = tmp_path / "out"
+    ranking, best = (out / "ranking.csv").read_text(), read_json(out / "best.json")
     (cached,) = (tmp_path / "cache").iterdir()
     cached.write_bytes(b"garbage")
-    scores = tmp_path / "out" / "scores.csv"
-    scores.write_text(scores.read_text().splitlines()[0] + "\n" + scores.read_text().splitlines()[1] + "\nmlp,2,ta")
-    proc = search("--seeds", "1", "--layers", "2", "--activations", "tanh")
-    assert "unreadable" in proc.stdout and "collecting again" in proc.stdout
-    assert len(read_csv(tmp_path / "out" / "scores.csv")) >= 2
+    scores = out / "scores.csv"
+    header, first, second = scores.read_text().splitlines()
+    scores.write_text(f"{header}\n{first}\n{second[:len(second) // 2]}")  # a kill cut the last row short
+    proc = search(*grid)
+    assert "unreadable" in proc.stdout and "collecting again" in proc.stdout and "1 already in" in proc.stdout
+    # the redone row is a row of its own, not glued onto the cut one, and both architectures are ranked
+    assert scores.read_text().splitlines()[:2] == [header, first] and len(read_csv(scores)) == 2
+    assert (out / "ranking.csv").read_text() == ranking and read_json(out / "best.json") == best
 
 
 @pytest.mark.parametrize("flags,expected", [(["--env-id", "CartPole-v1"], "Box"), (["--updates", "0"], "positive"),

@@ -173,3 +173,25 @@ def test_eta_waits_for_the_learning_phase(tmp_path):
     lines = [line for line in proc.stdout.splitlines() if line.startswith("step ")]
     assert "ETA once learning has run for a while" in lines[0]  # the interval to step 150 began in the random phase
     assert "ETA 00:" in lines[-1]
+
+
+def test_a_row_cut_by_a_kill_is_cut_off_before_the_next_is_appended(tmp_path):
+    path, fields = tmp_path / "scores.csv", ("a", "b")
+    ru.append_csv_row(str(path), fields, {"a": 1, "b": 0.5})
+    path.write_text(path.read_text() + "2,0.")  # the kill
+    ru.append_csv_row(str(path), fields, {"a": 3, "b": 1.25})
+    assert path.read_text() == "a,b\n1,0.5\n3,1.25\n"
+    path.write_text("a,")  # the header itself cut short
+    ru.append_csv_row(str(path), fields, {"a": 3, "b": 1.25})
+    assert path.read_text() == "a,b\n3,1.25\n"
+
+
+def test_a_resume_drops_an_evaluation_row_cut_by_a_kill(tmp_path):
+    path = tmp_path / "evaluations.csv"
+    log = ru.EvaluationLog(str(path))
+    for step in (100, 200):
+        log.append({"global_step": step, "return_mean": 1.5, "return_std": 0.0, "length_mean": 10.0, "aux_loss": "",
+                    "sps": 99.0, "wall_time_s": 1.0})
+    path.write_text(path.read_text() + "3")  # the kill cut the row of step 300 after its first digit
+    ru.EvaluationLog(str(path), keep_until=200)
+    assert [r["global_step"] for r in read_csv(path)] == ["100", "200"]
