@@ -579,6 +579,7 @@ class Run:
                 target_var = aux_target()
                 self.writer.add_scalar("losses/aux_target_var", target_var, step)
                 aux_text += f" (target variance {target_var:.4g})"
+        self.writer.flush()  # TensorBoard holds what evaluations.csv does before the line says so
         # The random phase runs far faster than learning: its speed says nothing of the time left.
         if self.step_interval >= self.learning_starts:
             eta = time.strftime("%H:%M:%S", time.gmtime((self.args["total_timesteps"] - step) / max(sps, 1e-9)))
@@ -598,6 +599,7 @@ class Run:
             if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
                 fail(f"non-finite {name} weights at step {step}; the last good checkpoint is kept in "
                      f"{self.checkpoint_path}")
+        self.writer.flush()  # what was logged up to the checkpoint is on disk before the checkpoint claims its step
         rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
         full = {"args": self.args, **state, "rng": rng, "step": step, "wall_time": time.time() - self.t_start}

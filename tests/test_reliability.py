@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from unittest import mock
 
 import pytest
@@ -16,11 +15,13 @@ import run_utils as ru
 OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
               "--ofe-pretrain-steps", "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200",
               "--eval-episodes", "2", "--log-frequency", "100", "--threads", "1"]
-RUNS = {  # 800 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint comes soon after
+# 800 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint falls at the first episode
+# end (PPO: rollout end) from step 300 on, the next from step 600 on
+RUNS = {
     "sac_ofe.py": OFF_POLICY,
     "td3_ofe.py": OFF_POLICY,
     "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
-                   "--ofe-pretrain-steps", "20", "--horizon", "200", "--minibatch-size", "64", "--update-epochs", "2",
+                   "--ofe-pretrain-steps", "20", "--horizon", "100", "--minibatch-size", "64", "--update-epochs", "2",
                    "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1"],
 }
 RUNS["ml_sac.py"] = [a.replace("--ofe-", "--ml-") for a in OFF_POLICY]
@@ -46,42 +47,76 @@ def test_same_seed_gives_the_same_evaluations(tmp_path, script):
     assert len(results(a)) == 4 and results(a)[-1][4] != ""  # aux_loss is part of what must match
 
 
-def kill_after_first_checkpoint(script, out, *flags):
+def checkpoint_step(run_dir):
+    return torch.load(run_dir / "checkpoint.pt", weights_only=False)["step"]
+
+
+def kill_past_the_first_checkpoint(script, out, *flags):
+    """SIGKILL the run once it has logged the evaluation of step 400, past its first checkpoint (300-odd) and before
+    its second (600 on): the resume must drop what the killed run wrote after its checkpoint."""
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
     cmd = [sys.executable, os.path.join(ROOT, script), *RUNS[script], *flags, "--output-dir", str(out)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while not (out / "checkpoint.pt").exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    for line in proc.stdout:  # the progress line comes once the row and the TensorBoard scalars are on disk
+        if line.startswith("step 400/"):
+            break
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    assert 300 <= checkpoint_step(out) < 400, "the kill did not land between the first and the second checkpoint"
+
+
+TIMING = ("sps", "wall_time_s")
+
+
+def everything_logged(run_dir):
+    """Every column of evaluations.csv but the timings, every TensorBoard scalar but the SPS, model.pt's weights."""
+    rows = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(run_dir / "evaluations.csv")]
+    tags = {tag: values for tag, values in tensorboard_tags(str(run_dir)).items() if tag != "charts/SPS"}
+    model = torch.load(run_dir / "model.pt", weights_only=True)
+    weights = {f"{k}.{name}": v for k, m in model.items() if isinstance(m, dict) and k != "args"
+               for name, v in m.items() if isinstance(v, torch.Tensor)}
+    return rows, tags, weights
 
 
 @scripts
 def test_resume_after_sigkill_continues_exactly(tmp_path, script):
     reference, killed = tmp_path / "reference", tmp_path / "killed"
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", reference)
-    kill_after_first_checkpoint(script, killed, "--checkpoint-frequency", "300")
-    assert len(results(killed)) < 4  # it was interrupted
+    kill_past_the_first_checkpoint(script, killed, "--checkpoint-frequency", "300")
+    step = checkpoint_step(killed)
+    # what the resume must drop: an evaluation row and TensorBoard scalars past the checkpoint
+    assert [r["global_step"] for r in read_csv(killed / "evaluations.csv")] == ["200", "400"]
+    assert any(s > step for s, _ in tensorboard_tags(str(killed))["charts/step_score"])
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", killed, "--resume")
 
-    steps = [r[0] for r in results(killed)]
-    assert steps == [200, 400, 600, 800]  # every evaluation exactly once, in order
-    assert results(killed) == results(reference)  # and the same as a run never interrupted
-    tb_steps = [step for step, _ in tensorboard_tags(str(killed))["charts/step_score"]]
-    assert tb_steps == steps  # TensorBoard hides what the killed run logged past its checkpoint
+    rows, tags, weights = everything_logged(killed)
+    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800]  # every evaluation exactly once, in order
+    expected_rows, expected_tags, expected_weights = everything_logged(reference)
+    assert rows == expected_rows and tags.keys() == expected_tags.keys()  # and the same as a run never interrupted
+    for tag, values in expected_tags.items():
+        assert tags[tag] == values, tag
+    assert weights.keys() == expected_weights.keys() and len(weights) > 10
+    assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
 
 @scripts
 def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
-    out = tmp_path / "run"
-    kill_after_first_checkpoint(script, out, "--checkpoint-frequency", "300")
+    out, reference = tmp_path / "run", tmp_path / "reference"
+    kill_past_the_first_checkpoint(script, out, "--checkpoint-frequency", "300")
+    files = {name: (out / name).read_bytes() for name in ("checkpoint.pt", "evaluations.csv")}
     resume = [*RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume"]
     proc = run_script(script, *resume, "--seed", "2", check=False)
     assert proc.returncode != 0 and "--seed" in proc.stderr and "Traceback" not in proc.stderr
+    assert {name: (out / name).read_bytes() for name in files} == files  # refused before anything changed
     run_script(script, *resume, "--total-timesteps", "1000")
-    assert results(out)[-1][0] == 1000
+    # the same as a run of 1,000 steps from the start
+    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--total-timesteps", "1000",
+               "--output-dir", reference)
+    rows, tags, weights = everything_logged(out)
+    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800, 1000]
+    assert (rows, tags) == everything_logged(reference)[:2]
+    assert all(torch.equal(weights[k], v) for k, v in everything_logged(reference)[2].items())
 
 
 @scripts
