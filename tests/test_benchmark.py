@@ -10,8 +10,9 @@ import sys
 import time
 
 import pandas as pd
+import torch
 import tyro
-from conftest import ROOT, load_script, read_csv, read_json
+from conftest import ROOT, load_script, read_csv, read_json, tensorboard_tags
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
@@ -75,18 +76,23 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
            "--total-timesteps", "1500", "--workers", "1", "--results-dir", str(results)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     second = results / "Hopper-v4" / "sac-ofe" / "seed2"
+    log = second / "log.txt"
     deadline = time.time() + 400
-    while not (second / "checkpoint.pt").exists() and proc.poll() is None and time.time() < deadline:
+    # the evaluation of step 400 is past the first checkpoint (300-odd, at an episode's end) and before the second
+    while not (log.exists() and "step 400/1500" in log.read_text()) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # the harness; its run dies with it
     proc.wait()
-    assert (second / "checkpoint.pt").exists() and len(read_csv(second / "evaluations.csv")) < 7
+    checkpoint = torch.load(second / "checkpoint.pt", weights_only=False)["step"]
+    rows = read_csv(second / "evaluations.csv")
+    assert 300 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
 
     again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 1500, "--workers", 1,
                     "--results-dir", results)
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
-    assert steps == [200, 400, 600, 800, 1000, 1200, 1400, 1500]
+    assert steps == [200, 400, 600, 800, 1000, 1200, 1400, 1500]  # the row the killed run wrote past its checkpoint
+    assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps  # went, as did its scalars
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 
 
