@@ -534,13 +534,17 @@ class Run:
         self.learning_starts = learning_starts
         self.t_start, self.t_interval, self.step_interval = time.time() - self.wall_time, time.time(), step
 
+    def kept(self) -> str:
+        """What a run that stops on a numerical fault leaves to resume from."""
+        if os.path.exists(self.checkpoint_path):
+            return f"the last good checkpoint is kept in {self.checkpoint_path}"
+        return "no checkpoint was written"
+
     def log(self, step: int, means: dict, where: str):
         """Losses to TensorBoard; a non-finite one ends the run, keeping the last good checkpoint."""
         bad = [k for k, v in means.items() if not math.isfinite(v)]
         if bad:
-            kept = f"the last good checkpoint is kept in {self.checkpoint_path}" \
-                if os.path.exists(self.checkpoint_path) else "no checkpoint was written"
-            fail(f"non-finite {', '.join(bad)} {where}; {kept}")
+            fail(f"non-finite {', '.join(bad)} {where}; {self.kept()}")
         for k, v in means.items():
             self.writer.add_scalar(f"losses/{k}", v, step)
 
@@ -597,8 +601,7 @@ class Run:
         """The whole training state (`state`, with `modules`' weights checked finite) and every generator's."""
         for name, m in modules.items():
             if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
-                fail(f"non-finite {name} weights at step {step}; the last good checkpoint is kept in "
-                     f"{self.checkpoint_path}")
+                fail(f"non-finite {name} weights at step {step}; {self.kept()}")
         self.writer.flush()  # what was logged up to the checkpoint is on disk before the checkpoint claims its step
         rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}

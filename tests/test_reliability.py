@@ -1,9 +1,11 @@
 """Kills, resumes, seeds, numerical faults and bad run directories: no run lost, no result corrupted."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
+from dataclasses import asdict
 from unittest import mock
 
 import pytest
@@ -145,16 +147,46 @@ def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
 
 @scripts
 def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script):
+    """Checkpoints every 50 steps: the off-policy scripts write some in the random phase, before the huge learning rate
+    can do harm; PPO's first would come at the end of its first rollout, which already fails."""
     out = tmp_path / "run"
-    proc = run_script(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "250",
+    proc = run_script(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "50",
                       "--output-dir", out, check=False)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert "non-finite" in last and "step" in last, proc.stderr
-    if (out / "checkpoint.pt").exists():  # whatever checkpoint is left holds finite weights
-        state = torch.load(out / "checkpoint.pt", weights_only=False)
-        for module in state["agent"]["modules"].values():
-            assert all(torch.isfinite(v).all() for v in module.values() if v.is_floating_point())
+    if script == "ppo_ofe.py":
+        assert last.endswith("; no checkpoint was written") and not (out / "checkpoint.pt").exists()
+        return
+    assert last.endswith(f"; the last good checkpoint is kept in {out / 'checkpoint.pt'}")
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert 50 <= state["step"] <= 200  # written before learning began
+    for module in state["agent"]["modules"].values():
+        assert all(torch.isfinite(v).all() for v in module.values() if v.is_floating_point())
+
+
+def test_non_finite_weights_or_losses_keep_the_last_good_checkpoint_and_say_so(tmp_path):
+    sac = load_script("sac_ofe.py")
+    run = ru.Run(asdict(sac.Args(output_dir=str(tmp_path / "run"), checkpoint_frequency=100)), 0)
+    run.start(0, None, "a test")
+    good, bad = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
+    with torch.no_grad():
+        bad.weight[0, 0] = float("nan")
+    path = tmp_path / "run" / "checkpoint.pt"
+    with pytest.raises(SystemExit, match="^non-finite actor weights at step 100; no checkpoint was written$"):
+        run.save_checkpoint(100, {"actor": bad}, {})
+    with pytest.raises(SystemExit, match="^non-finite qf_loss here; no checkpoint was written$"):
+        run.log(100, {"qf_loss": float("inf"), "actor_loss": 1.0}, "here")
+    assert not path.exists()
+    run.save_checkpoint(100, {"actor": good}, {})
+    saved = path.read_bytes()
+    kept = re.escape(f"the last good checkpoint is kept in {path}")
+    with pytest.raises(SystemExit, match=f"^non-finite qf weights at step 200; {kept}$"):
+        run.save_checkpoint(200, {"actor": good, "qf": bad}, {})
+    with pytest.raises(SystemExit, match=f"^non-finite qf_loss here; {kept}$"):
+        run.log(200, {"qf_loss": float("nan")}, "here")
+    assert path.read_bytes() == saved  # nothing written over it
+    run.writer.close()
 
 
 @scripts
