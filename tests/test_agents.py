@@ -1,5 +1,6 @@
 """What every agent must do with its OFENet: only the auxiliary loss trains it, in train() mode only there."""
 
+import collections
 import copy
 
 import pytest
@@ -59,16 +60,27 @@ def test_no_aux_lets_the_critic_loss_train_the_ofenet(script):
         assert not torch.equal(before[name], after[name]), name
 
 
-@pytest.mark.parametrize("script", AGENTS)
-def test_actor_loss_gives_no_gradient_to_critics_or_ofenet(script):
-    m, agent = make_agent(script, no_aux=True)
-    z_o = agent.feats.encode_obs(torch.randn(8, 11)).detach()
-    with ru.frozen(agent.qf, agent.feats):
-        loss = agent.actor_loss(z_o)
-        loss = sum(loss) if isinstance(loss, tuple) else loss
-    loss.backward()
-    assert all(p.grad is None for p in list(agent.qf.parameters()) + list(agent.feats.parameters()))
-    assert agent.actor.fc1.weight.grad is not None
+@pytest.mark.parametrize("script,no_aux", [("sac_ofe.py", False), ("sac_ofe.py", True), ("td3_ofe.py", False),
+                                           ("td3_ofe.py", True), ("ml_sac.py", False)])
+def test_the_actors_loss_gives_the_critics_and_the_ofenet_no_weight_gradient(script, no_aux):
+    """The agent's own update: each critic weight gets the gradient of the critics' loss alone, the OFENet's weights
+    none (under --no-aux, that of the critics' loss alone); the actor's loss needs dQ/da only."""
+    if script == "ml_sac.py":
+        m = load_script(script)
+        agent = m.Agent(m.Args(batch_size=32, ml_batch_size=32), 11, 3, -torch.ones(3), torch.ones(3), "cpu")
+    else:
+        _, agent = make_agent(script, no_aux=no_aux)
+    counts = collections.Counter()
+    for name, module in (("qf", agent.qf), ("feats", agent.feats), ("actor", agent.actor)):
+        for p in module.parameters():
+            p.register_post_accumulate_grad_hook(lambda p, name=name: counts.update([name]))
+    sizes = {name: len(list(m.parameters())) for name, m in (("qf", agent.qf), ("feats", agent.feats),
+                                                              ("actor", agent.actor))}
+    for seed in range(2):  # TD3's second update is its first of the actor
+        agent.update(fake_batch(seed=seed))
+    assert sizes["feats"] > 0 and counts["qf"] == 2 * sizes["qf"]
+    assert counts["feats"] == (2 * sizes["feats"] if no_aux else 0)
+    assert counts["actor"] == (1 if script == "td3_ofe.py" else 2) * sizes["actor"]  # the actor's loss did run
 
 
 def test_td3_updates_its_actor_and_targets_every_second_step():
