@@ -77,9 +77,11 @@ def test_twin_q_equals_two_separate_networks():
         torch.testing.assert_close(qf(x)[i], (h @ qf.w3[i] + qf.b3[i]).squeeze(-1))
 
 
-def test_actor_log_prob_matches_torch_distributions():
+def test_actor_log_prob_is_the_unit_range_actions_by_torch_distributions():
+    """The density of tanh(u), whatever the task's range: bounds whose scales (2, 1, 0.4) multiply to 0.8, not 1, so
+    that a log(action_scale) term would show."""
     torch.manual_seed(0)
-    actor = s.Actor(5, 3, 16, torch.tensor([-2.0, -1, 0]), torch.tensor([2.0, 1, 1]))
+    actor = s.Actor(5, 3, 16, torch.tensor([-2.0, -1, 0]), torch.tensor([2.0, 1, 0.8]))
     z = torch.randn(64, 5)
     torch.manual_seed(1)
     action, log_prob = actor.sample(z)
@@ -87,10 +89,11 @@ def test_actor_log_prob_matches_torch_distributions():
     mean, log_std = actor(z)
     u = mean + log_std.exp() * torch.randn_like(mean)
     y = torch.tanh(u)
-    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
-    expected = (expected - torch.log(actor.action_scale * (1 - y.pow(2)) + 1e-12)).sum(1)
+    gaussian = torch.distributions.Normal(mean, log_std.exp()).log_prob(u)
+    expected = (gaussian - torch.log(1 - y.pow(2) + 1e-12)).sum(1)
     torch.testing.assert_close(action, y * actor.action_scale + actor.action_bias)
     torch.testing.assert_close(log_prob, expected, rtol=1e-4, atol=1e-3)
+    assert abs(torch.log(actor.action_scale).sum()) > 0.2  # the two conventions are 0.22 apart here
 
 
 @pytest.mark.parametrize("env_id,kwargs,obs_dim,target_dim", [
