@@ -1,10 +1,28 @@
 """--compile runs the same code: compiled and eager updates give the same losses on the same batch."""
 
 import copy
+import shutil
 
 import pytest
 import torch
+import torch._dynamo.utils
+import torch._inductor.cpp_builder
 from conftest import load_script
+
+# Inductor's CPU code needs a C++ compiler: where there is one, ru.compiled must compile, not fall back to eager
+HAS_COMPILER = shutil.which(torch._inductor.cpp_builder.get_cpp_compiler()) is not None
+
+
+def compiled_frames():
+    return torch._dynamo.utils.counters["frames"]["ok"]
+
+
+def check_compilation(frames_before, capsys, functions):
+    fallbacks = capsys.readouterr().err.count("torch.compile failed")
+    if HAS_COMPILER:
+        assert fallbacks == 0 and compiled_frames() > frames_before, "compiled and eager runs compared eager to eager"
+    else:  # the fallback says so, once for each compiled function
+        assert fallbacks == functions
 
 
 def agents(script, **kw):
@@ -26,7 +44,8 @@ def batches(n=3):
 
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py"])
-def test_compiled_and_eager_updates_agree(script):
+def test_compiled_and_eager_updates_agree(script, capsys):
+    frames = compiled_frames()
     eager, fast = agents(script, batch_size=64, ofe_batch_size=64)
     for step, batch in enumerate(batches()):  # losses after the first step also compare the weights left behind
         results = []
@@ -38,9 +57,12 @@ def test_compiled_and_eager_updates_agree(script):
         assert set(losses_c) == set(losses_e)
         for k in losses_e:
             torch.testing.assert_close(losses_c[k], losses_e[k], rtol=1e-4, atol=1e-4)
+    check_compilation(frames, capsys, functions=2)  # the TD targets and the auxiliary loss
 
 
-def test_ppo_compiled_and_eager_auxiliary_updates_agree():
+def test_ppo_compiled_and_eager_auxiliary_updates_agree(capsys):
+    frames = compiled_frames()
     eager, fast = agents("ppo_ofe.py")
     for batch in batches():
         torch.testing.assert_close(fast.aux_update(batch), eager.aux_update(batch), rtol=1e-4, atol=1e-5)
+    check_compilation(frames, capsys, functions=1)
