@@ -49,6 +49,16 @@ def read_json(path):
         return json.load(f)
 
 
+def replay_last_evaluation(run_dir, act, args):
+    """(evaluations.csv's last return_mean, that evaluation replayed with `act` on its seeds), as the CSV writes it."""
+    import run_utils as ru
+
+    last = read_csv(os.path.join(run_dir, "evaluations.csv"))[-1]
+    seeds = [ru.seed_for(args.seed, 1, int(last["global_step"]), i) for i in range(args.eval_episodes)]
+    returns, _ = ru.evaluate(act, [ru.make_env(args.env_id, json.loads(args.env_kwargs)) for _ in seeds], seeds)
+    return last["return_mean"], f"{returns.mean():.6g}"
+
+
 def tensorboard_tags(run_dir):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import TINY_ARGS, load_script, run_script
+from conftest import TINY_ARGS, load_script, replay_last_evaluation, run_script
 
 import run_utils as ru
 
@@ -55,11 +55,14 @@ def test_normalizer_round_trips_through_model_pt(tmp_path):
     args = ppo.Args(**model["args"])
     env = ru.make_env("Hopper-v4", {})
     agent = ppo.Agent(args, 11, 3, env.action_space.low, env.action_space.high, 11, "cpu")
+    fresh = {k: v.clone() for k, v in agent.normalizer.state_dict().items()}
     for k, m in agent.modules().items():
         m.load_state_dict(model[k])
-    assert torch.equal(agent.normalizer.mean, model["normalizer"]["mean"])
-    returns, lengths = ru.evaluate(lambda o: agent.act(o, deterministic=True), [env], [0])
-    assert lengths[0] >= 1
+    act = lambda o: agent.act(o, deterministic=True)
+    csv_return, replayed = replay_last_evaluation(out, act, args)
+    assert replayed == csv_return  # the policy the last evaluation scored, its normaliser included
+    agent.normalizer.load_state_dict(fresh)
+    assert replay_last_evaluation(out, act, args)[1] != csv_return  # without the saved statistics, another policy
 
 
 @pytest.mark.parametrize("env_id", ["Hopper-v4", "Ant-v5"])

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from conftest import TINY_ARGS, load_script, read_csv, read_json, run_script, tensorboard_tags
+from conftest import TINY_ARGS, load_script, read_csv, read_json, replay_last_evaluation, run_script, tensorboard_tags
 
 import run_utils as ru
 
@@ -89,5 +89,5 @@ def test_model_pt_evaluates_the_policy_later(tmp_path, script):
                     model["target_dim"], "cpu")
     for k, module in agent.modules().items():
         module.load_state_dict(model[k])
-    returns, lengths = ru.evaluate(lambda o: agent.act(o, deterministic=True), [env], [0])
-    assert lengths[0] >= 1 and returns[0] != 0
+    csv_return, replayed = replay_last_evaluation(out, lambda o: agent.act(o, deterministic=True), args)
+    assert replayed == csv_return  # the very policy the last evaluation scored
