@@ -4,10 +4,11 @@ the units of the policies on a scaled action range; what the training scripts fi
 import math
 import os
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script
+from conftest import TINY_ARGS, load_script, read_csv, read_json, run_script
 
 import run_utils as ru
 
@@ -105,23 +106,29 @@ def decode(path):
 
 
 def test_training_films_each_evaluation_and_evaluate_films_its_episodes(tmp_path):
-    pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
-    if ru.video_backend():
-        pytest.fail(f"no headless rendering here: {ru.video_backend()}")
+    if ru.video_backend():  # the [video] extra is part of [dev], and CI renders headless: a failure, not a skip
+        pytest.fail(f"no video here: {ru.video_backend()}")
     run_dir = tmp_path / "run"
-    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--capture-video")
+    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--eval-episodes", "1",
+               "--capture-video")
     rows = read_csv(run_dir / "evaluations.csv")
-    videos = sorted(os.listdir(run_dir / "videos"))
-    assert videos == sorted(f"step{r['global_step']}.mp4" for r in rows)
-    run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video")
+    assert sorted(os.listdir(run_dir / "videos")) == sorted(f"step{r['global_step']}.mp4" for r in rows)
+    for r in rows:  # the evaluation's one episode: a frame after the reset and one a step
+        assert decode(run_dir / "videos" / f"step{r['global_step']}.mp4")[0] == float(r["length_mean"]) + 1
+    run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video", "--video-dir", tmp_path / "films")
     result = read_json(run_dir / "evaluate.json")
-    assert [os.path.basename(v) for v in result["videos"]] == ["episode0.mp4", "episode1.mp4"]
-    run_script("evaluate.py", run_dir, "--episodes", "1", "--capture-video", "--video-dir", tmp_path / "one")
-    result = read_json(run_dir / "evaluate.json")
-    count, frames = decode(tmp_path / "one" / "episode0.mp4")
-    # one frame after the reset and one a step, MuJoCo's default 480 x 480 RGB; the agent moves
-    assert count == result["length_mean"] + 1 and frames.shape[1:] == (480, 480, 3)
+    assert result["videos"] == [str(tmp_path / "films" / f"episode{i}.mp4") for i in range(2)]
+    assert sum(decode(path)[0] for path in result["videos"]) == 2 * (result["length_mean"] + 1)
+    _, frames = decode(result["videos"][0])
+    assert frames.shape[1:] == (480, 480, 3)  # MuJoCo's default 480 x 480 RGB
     assert frames.astype(float).std(0).mean() > 0.5, "the frames do not change"
+    # episode 0 starts from the reset with seed 0, seen by the task's tracking camera, not by the free one
+    views = {}
+    for name, kwargs in (("track", {"camera_name": "track"}), ("free", {})):
+        env = gym.make("Hopper-v4", render_mode="rgb_array", **kwargs)
+        env.reset(seed=0)
+        views[name] = np.abs(frames[0].astype(float) - env.render()).mean()
+    assert views["track"] < 5 and views["free"] > 30, views
 
 
 def test_policies_act_in_unit_space_on_a_scaled_action_range():
@@ -147,7 +154,60 @@ def test_policies_act_in_unit_space_on_a_scaled_action_range():
     assert torch.equal(unit_range.to_env(torch.tensor([[0.3, -2.0, 1.0]])), torch.tensor([[0.3, -1.0, 1.0]]))
 
 
-def test_evaluate_loads_no_training_code():
-    """evaluate.py reads a script's classes; main() must not run on import."""
-    src = open(os.path.join(ROOT, "evaluate.py")).read()
-    assert "exec_module" in src and ".main(" not in src
+def test_evaluate_runs_none_of_the_training_code(runs, monkeypatch):
+    """evaluate.py imports the run's script for its classes: no main(), no argument parsing, no run directory."""
+    import tyro
+
+    evaluate = load_script("evaluate.py")
+
+    def training(*args, **kwargs):
+        raise AssertionError("evaluate.py ran the script's training code")
+
+    monkeypatch.setattr(tyro, "cli", training)
+    monkeypatch.setattr(ru.Run, "__init__", training)
+    run_dir = runs[("sac_ofe.py", ())]
+    before = set(os.listdir(run_dir))
+    result = evaluate.main(evaluate.Args(str(run_dir), episodes=1))
+    assert result["script"] == "sac_ofe.py" and set(os.listdir(run_dir)) == before | {"evaluate.json"}
+
+
+def refusal(main, args):
+    """The one line a refusal prints, made in-process."""
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    message = str(e.value)
+    assert "\n" not in message
+    return message
+
+
+def test_evaluate_refuses_what_it_cannot_do_and_writes_nothing(runs, tmp_path, monkeypatch):
+    evaluate = load_script("evaluate.py")
+    run_dir = tmp_path / "run"  # model.pt without the evaluations.csv that --check replays
+    run_dir.mkdir()
+    (run_dir / "model.pt").write_bytes((runs[("td3_ofe.py", ())] / "model.pt").read_bytes())
+    refused = lambda **flags: refusal(evaluate.main, evaluate.Args(str(run_dir), **flags))
+    assert refused(episodes=0) == "evaluate.py: error: --episodes must be positive, not 0"
+    for flags in ({"stochastic": True}, {"capture_video": True}):
+        assert refused(check=True, **flags).startswith("evaluate.py: error: --check replays the run's own "
+                                                       "deterministic evaluation: it takes no --stochastic or")
+    assert "--check needs the run's evaluations.csv" in refused(check=True)
+    (run_dir / "evaluations.csv").write_text(",".join(ru.CSV_FIELDS) + "\n")  # the header, no row
+    assert "has no readable last row" in refused(check=True)
+    monkeypatch.setattr(ru, "video_backend", lambda: "no MuJoCo rendering backend works here (a test)")
+    assert refused(capture_video=True) == \
+        "evaluate.py: error: --capture-video: no MuJoCo rendering backend works here (a test)"
+    assert sorted(os.listdir(run_dir)) == ["evaluations.csv", "model.pt"]  # no evaluate.json, no videos
+
+
+def test_a_training_run_without_video_says_so_and_trains_on(tmp_path, monkeypatch, capsys):
+    import tyro
+
+    sac = load_script("sac_ofe.py")
+    monkeypatch.setattr(ru, "video_backend", lambda: "no MuJoCo rendering backend works here (a test)")
+    out = tmp_path / "run"
+    sac.main(tyro.cli(sac.Args, args=[*TINY_ARGS["sac_ofe.py"], "--output-dir", str(out), "--capture-video"],
+                      config=(tyro.conf.FlagCreatePairsOff,)))
+    assert "--capture-video: no MuJoCo rendering backend works here (a test); training goes on without video" in \
+        capsys.readouterr().err
+    assert len(read_csv(out / "evaluations.csv")) == 2 and (out / "model.pt").exists()
+    assert not (out / "videos").exists()
