@@ -6,7 +6,7 @@ from conftest import TINY_ARGS, load_script, run_script
 
 BAD = {
     "unknown env": (["--env-id", "Hoper-v4"], "Did you mean: `Hopper`"),
-    "unknown version": (["--env-id", "Hopper-v9"], "v9"),
+    "unknown version": (["--env-id", "Hopper-v9"], "version `v9` for environment `Hopper` doesn't exist"),
     "discrete actions": (["--env-id", "CartPole-v1"], "Box"),
     "malformed env kwargs": (["--env-kwargs", "{use_contact_forces: true}"], "not valid JSON"),
     "env kwargs not an object": (["--env-kwargs", "[1, 2]"], "JSON object"),
@@ -38,7 +38,7 @@ def test_bad_input_is_one_clear_line(tmp_path, script, case):
         m.main(args)
     message = str(exit_info.value)
     assert message.startswith(f"{script}: error: ") and expected in message and "\n" not in message
-    assert not (tmp_path / "run" / "evaluations.csv").exists()
+    assert not (tmp_path / "run").exists()  # refused before anything was built
 
 
 @pytest.mark.parametrize("script", SCRIPTS + ["ml_sac.py"])

@@ -70,8 +70,8 @@ def test_smoke(tmp_path, env_id, flags):
 
 
 @pytest.mark.parametrize("flags,expected", [
-    (["--ml-size", "half"], "--ml-size"), (["--env-id", "Walker2d-v9"], "v9"), (["--env-id", "CartPole-v1"], "Box"),
-    (["--env-kwargs", "{bad"], "JSON"), (["--ml-batch-size", "0"], "positive")])
+    (["--ml-size", "half"], "--ml-size"), (["--env-id", "Walker2d-v9"], "version `v9` for environment `Walker2d`"),
+    (["--env-id", "CartPole-v1"], "Box"), (["--env-kwargs", "{bad"], "JSON"), (["--ml-batch-size", "0"], "positive")])
 def test_bad_input(tmp_path, flags, expected):
     proc = run_script("ml_sac.py", "--output-dir", tmp_path / "run", *TINY, *flags, check=False)
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
