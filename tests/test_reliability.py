@@ -123,14 +123,31 @@ def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
 
 @scripts
 def test_existing_results_are_refused_unless_resumed_or_overwritten(tmp_path, script):
+    import tyro
+
     out = tmp_path / "run"
     run = RUNS[script]
-    tiny = [*run[:2], "--total-timesteps", "250", *run[4:], "--checkpoint-frequency", "0", "--output-dir", out]
+    tiny = [*run[:2], "--total-timesteps", "250", *run[4:], "--checkpoint-frequency", "0", "--output-dir", str(out)]
     run_script(script, *tiny)
-    before = (out / "evaluations.csv").read_text()
+    files = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"config.json", "evaluations.csv", "model.pt"} <= files.keys()
     proc = run_script(script, *tiny, check=False)
     assert proc.returncode != 0 and "another run's results" in proc.stderr
-    assert (out / "evaluations.csv").read_text() == before  # nothing lost
+    # --overwrite with a setting refused, however late the refusal (the task, the target, the replay's memory,
+    # the disk): nothing is deleted
+    m = load_script(script)
+    parse = lambda *flags: tyro.cli(m.Args, args=[*tiny, "--overwrite", *flags], config=(tyro.conf.FlagCreatePairsOff,))
+    buffer = "--ofe-buffer-size" if script == "ppo_ofe.py" else "--buffer-size"
+    late = {"no_such_option": ["--env-kwargs", '{"no_such_option": 1}'],
+            "no memory": [buffer, "100000000000", "--total-timesteps", "100000000000"]}
+    late.update({} if script == "ml_sac.py" else {"--ofe-target-dim": ["--ofe-target-dim", "99"]})
+    for message, flags in late.items():
+        with pytest.raises(SystemExit, match=message):
+            m.main(parse(*flags))
+    with mock.patch.object(ru.shutil, "disk_usage", return_value=mock.Mock(free=1000)):
+        with pytest.raises(SystemExit, match="GiB free, less than a checkpoint needs"):
+            m.main(parse("--checkpoint-frequency", "100"))
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == files  # nothing lost
     run_script(script, *tiny, "--overwrite")
 
 
