@@ -279,3 +279,17 @@ def test_a_resume_drops_an_evaluation_row_cut_by_a_kill(tmp_path):
     path.write_text(path.read_text() + "3")  # the kill cut the row of step 300 after its first digit
     ru.EvaluationLog(str(path), keep_until=200)
     assert [r["global_step"] for r in read_csv(path)] == ["100", "200"]
+
+
+def test_ppo_resumes_a_task_whose_state_cannot_be_saved_and_says_so(tmp_path):
+    """Pendulum is no MuJoCo task: its episodes (200 steps) under way at the checkpoint (step 100) start again."""
+    out = tmp_path / "run"
+    flags = ["--env-id", "Pendulum-v1", "--learning-starts", "50", "--ofe-pretrain-steps", "10", "--horizon", "50",
+             "--minibatch-size", "25", "--update-epochs", "1", "--ofe-batch-size", "32", "--eval-frequency", "100",
+             "--eval-episodes", "1", "--checkpoint-frequency", "100", "--threads", "1", "--output-dir", out]
+    run_script("ppo_ofe.py", *flags, "--total-timesteps", "150")
+    assert checkpoint_step(out) == 100
+    proc = run_script("ppo_ofe.py", *flags, "--total-timesteps", "400", "--resume")
+    assert "resume: this task's state cannot be saved, so its episodes start again" in proc.stderr
+    assert [int(r["global_step"]) for r in read_csv(out / "evaluations.csv")] == [100, 200, 300, 400]
+    assert tensorboard_tags(str(out))["charts/episodic_length"] == [(300, 200.0)]  # begun again at step 100
