@@ -3,16 +3,19 @@ report)."""
 
 import json
 import os
+import re
 import shlex
 import signal
 import subprocess
 import sys
 import time
 
+import gymnasium as gym
 import pandas as pd
+import pytest
 import torch
 import tyro
-from conftest import ROOT, load_script, read_csv, read_json, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, tensorboard_tags
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
@@ -162,6 +165,41 @@ def test_the_plans_checkpoint_sizes_are_the_scripts_own():
         args = tyro.cli(module.Args, args=["--total-timesteps", "20000", *flags],
                         config=(tyro.conf.FlagCreatePairsOff,))
         assert suites.checkpoint_bytes(script, flags, 20_000, 17, 6) == module.checkpoint_bytes(args, 17, 6), script
+
+
+@pytest.mark.parametrize("script", ["sac_ofe.py", "ppo_ofe.py"])
+def test_a_real_checkpoint_is_its_replay_and_fits_the_estimate(tmp_path, script):
+    out = tmp_path / "run"
+    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS[script], "--checkpoint-frequency",
+               "100")
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    replay = state["replay"]["data"]
+    stored = replay.numel() * replay.element_size()
+    module = load_script(script)
+    args = module.Args(**{**state["args"], "total_timesteps": len(replay)})  # a replay of that many, full
+    assert replay.shape[1] == 2 * 11 + 3 + 2 and module.checkpoint_bytes(args, 11, 3) - 64 * 2**20 == stored
+    size = (out / "checkpoint.pt").stat().st_size
+    assert stored < size < stored + 16 * 2**20  # the networks and optimisers: a few MB beside the replay
+
+
+def test_the_readmes_checkpoint_sizes_are_the_scripts_estimates():
+    """"108 MB for Hopper, ..., 3.1 GB for Humanoid at 1M steps": each script's estimate at its defaults (1M steps,
+    a replay of 1M), less the 64 MiB it allows for the networks and optimisers."""
+    text = " ".join(open(os.path.join(ROOT, "README.md")).read().split())
+    sizes = re.search(r"so (\d.*?) at 1M steps", text).group(1).split(", ")
+    tasks = {"Hopper": [("Hopper-v4", {})], "HalfCheetah and Walker2d": [("HalfCheetah-v4", {}), ("Walker2d-v4", {})],
+             "Ant (111-d)": [("Ant-v4", {"use_contact_forces": True})], "Humanoid": [("Humanoid-v4", {})]}
+    assert [size.split(" for ", 1)[1] for size in sizes] == list(tasks)
+    for size in sizes:
+        number, unit = size.split(" for ")[0].split()
+        for env_id, kwargs in tasks[size.split(" for ", 1)[1]]:
+            env = gym.make(env_id, **kwargs)
+            dims = env.observation_space.shape[0], env.action_space.shape[0]
+            for script in ("sac_ofe.py", "td3_ofe.py", "ml_sac.py", "ppo_ofe.py"):
+                module = load_script(script)
+                replay = module.checkpoint_bytes(module.Args(), *dims) - 64 * 2**20
+                decimals = len(number.partition(".")[2])
+                assert f"{replay / {'MB': 1e6, 'GB': 1e9}[unit]:.{decimals}f}" == number, (script, env_id, replay)
 
 
 def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_resumes_with_its_name(tmp_path):
