@@ -24,6 +24,25 @@ TINY_ARGS = {
 }
 TINY = TINY_ARGS["sac_ofe.py"]
 
+# The fast loop (-m "not slow", pyproject.toml's marker) still runs every script once, at a tiny budget: in these.
+FAST_LOOP_RUNS = {
+    "sac_ofe.py": "tests/test_smoke.py::test_smoke[sac_ofe.py-Hopper-v4-ofe]",
+    "td3_ofe.py": "tests/test_smoke.py::test_smoke[td3_ofe.py-Hopper-v4-ofe]",
+    "ppo_ofe.py": "tests/test_smoke.py::test_smoke[ppo_ofe.py-Hopper-v4-ofe]",
+    "ml_sac.py": "tests/test_ml_sac.py::test_smoke[Walker2d-v4-third]",
+    "arch_search.py": "tests/test_arch_search.py::test_tiny_grid_end_to_end",
+}
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m and -k deselect: whatever this session selects
+def pytest_collection_modifyitems(config, items):
+    """Refuse a suite whose fast loop would leave a script out: its test renamed, gone, or marked slow."""
+    collected = {item.nodeid: item for item in items}
+    files = {nodeid.split("::")[0] for nodeid in collected}
+    for script, nodeid in FAST_LOOP_RUNS.items():
+        if nodeid.split("::")[0] in files and (nodeid not in collected or collected[nodeid].get_closest_marker("slow")):
+            raise pytest.UsageError(f"{nodeid} is gone or marked slow: -m 'not slow' would run no {script}")
+
 
 def load_script(script):
     """Import a top-level script as a module (its main() does not run)."""

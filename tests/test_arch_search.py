@@ -42,6 +42,7 @@ def test_tiny_grid_end_to_end(tmp_path, search):
     assert "ETA" in proc.stdout
 
 
+@pytest.mark.slow
 def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, search):
     search()
     best = read_json(tmp_path / "out" / "best.json")
@@ -53,6 +54,7 @@ def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, search):
             (best["block"], best["layers"], best["activation"])
 
 
+@pytest.mark.slow
 def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
     cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *TINY, "--cache-dir", str(tmp_path / "cache"),
            "--output-dir", str(tmp_path / "out")]
@@ -75,6 +77,7 @@ def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
     assert after[:len(before)] == before  # what was done is kept, not trained again
 
 
+@pytest.mark.slow
 def test_other_settings_in_the_same_directory_are_refused(tmp_path, search):
     search("--seeds", "1", "--layers", "2", "--activations", "tanh")
     proc = search("--updates", "200", check=False)
@@ -83,6 +86,7 @@ def test_other_settings_in_the_same_directory_are_refused(tmp_path, search):
     assert len(read_csv(tmp_path / "out" / "scores.csv")) == 2
 
 
+@pytest.mark.slow
 def test_a_corrupt_cache_or_a_cut_scores_row_is_redone_and_ranked(tmp_path, search):
     grid = ("--seeds", "1", "--layers", "2", "--activations", "tanh")  # mlp and densenet, one run each
     search(*grid)

@@ -53,6 +53,7 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
     assert set(iqm["method"]) == set(long["method"]) and (results / "profile.png").exists()
 
 
+@pytest.mark.slow
 def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
     results = tmp_path / "smoke"
     proc = harness("--suite", "smoke", "--results-dir", results, "--workers", 2)
@@ -64,6 +65,7 @@ def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
     assert "12 finished already, 0 to run" in again.stdout and "start:" not in again.stdout
 
 
+@pytest.mark.slow
 def test_smoke_suite_through_a_local_ray_instance(tmp_path):
     # Two of the smoke suite's methods (an off-policy and the on-policy script): the local test above runs them all.
     results, methods = tmp_path / "smoke", ("sac-ofe", "ppo-ofe")
@@ -73,6 +75,7 @@ def test_smoke_suite_through_a_local_ray_instance(tmp_path):
     check_smoke_results(results, methods, kept=True)
 
 
+@pytest.mark.slow
 def test_a_killed_harness_resumes_the_suite(tmp_path):
     results = tmp_path / "quick"
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac-ofe",
@@ -99,6 +102,7 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 
 
+@pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
     proc = harness("--suite", "smoke", "--methods", "sac", "--seeds", 1, "--envs", "Hopper-v4", "Hoper-v4",
@@ -225,6 +229,7 @@ def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_res
     assert commands["sac-ofe"][-1] == "--overwrite"
 
 
+@pytest.mark.slow
 def test_throughput_quick_mode_times_every_script(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "throughput.py"), "--quick", "--output",
                            str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=900)

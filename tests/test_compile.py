@@ -9,6 +9,8 @@ import torch._dynamo.utils
 import torch._inductor.cpp_builder
 from conftest import load_script
 
+pytestmark = pytest.mark.slow  # a first compilation takes minutes on a loaded CPU
+
 # Inductor's CPU code needs a C++ compiler: where there is one, ru.compiled must compile, not fall back to eager
 HAS_COMPILER = shutil.which(torch._inductor.cpp_builder.get_cpp_compiler()) is not None
 

@@ -17,22 +17,36 @@ VARIANTS = [(s, ()) for s in SCRIPTS] + [("sac_ofe.py", ("--no-ofe",)), ("ppo_of
                                          ("ppo_ofe.py", ("--ofe-standardize",))]
 
 
+class Runs(dict):
+    """A tiny run per variant, made when a test first asks for it (the fast loop asks for few); "ant": Ant-v4 with
+    its 111-d observation for SAC, whose env kwargs must come back."""
+
+    def __init__(self, tmp_path_factory):
+        super().__init__()
+        self.tmp_path_factory = tmp_path_factory
+
+    def __missing__(self, variant):
+        run_dir = self.tmp_path_factory.mktemp("runs") / "run"
+        if variant == "ant":
+            run_script("sac_ofe.py", "--output-dir", run_dir, *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4",
+                       "--env-kwargs", '{"use_contact_forces": true}', "--total-timesteps", "200")
+        else:
+            script, flags = variant
+            run_script(script, "--output-dir", run_dir, *TINY_ARGS[script], *flags)
+        self[variant] = run_dir
+        return run_dir
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """One tiny run per variant; Ant-v4 with its 111-d observation for SAC, whose env kwargs must come back."""
-    out = {}
-    for script, flags in VARIANTS:
-        run_dir = tmp_path_factory.mktemp("runs") / f"{script[:-3]}{''.join(flags)}"
-        run_script(script, "--output-dir", run_dir, *TINY_ARGS[script], *flags)
-        out[(script, flags)] = run_dir
-    ant = tmp_path_factory.mktemp("runs") / "ant"
-    run_script("sac_ofe.py", "--output-dir", ant, *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4", "--env-kwargs",
-               '{"use_contact_forces": true}', "--total-timesteps", "200")
-    out["ant"] = ant
-    return out
+    return Runs(tmp_path_factory)
 
 
-@pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: v[0] + "".join(v[1]))
+FAST = [("sac_ofe.py", ()), ("ppo_ofe.py", ())]  # the fast loop's; tests/test_smoke.py runs the others once
+
+
+@pytest.mark.parametrize("variant", [v if v in FAST else pytest.param(v, marks=pytest.mark.slow) for v in VARIANTS],
+                         ids=lambda v: v[0] + "".join(v[1]))
 def test_check_replays_the_last_evaluation_exactly(runs, variant):
     run_dir = runs[variant]
     proc = run_script("evaluate.py", run_dir, "--check")
@@ -58,6 +72,7 @@ def test_check_fails_in_one_line_when_model_pt_is_another_policy(runs, tmp_path)
     assert "off by" in errors[0] and not read_json(other / "evaluate.json")["check"]["match"]
 
 
+@pytest.mark.slow
 def test_scores_a_run_from_its_file_alone_with_the_saved_env_kwargs(runs):
     run_dir = runs["ant"]
     proc = run_script("evaluate.py", run_dir, "--episodes", "3", "--seed", "5", "--stochastic")
@@ -76,6 +91,7 @@ def one_error_line(proc):
     return errors[0]
 
 
+@pytest.mark.slow
 def test_bad_runs_get_one_line(runs, tmp_path):
     assert "no model.pt" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
     (tmp_path / "model.pt").write_bytes(b"not a model")
@@ -105,6 +121,7 @@ def decode(path):
     return count, np.stack(kept)
 
 
+@pytest.mark.slow
 def test_training_films_each_evaluation_and_evaluate_films_its_episodes(tmp_path):
     if ru.video_backend():  # the [video] extra is part of [dev], and CI renders headless: a failure, not a skip
         pytest.fail(f"no video here: {ru.video_backend()}")
@@ -184,7 +201,7 @@ def test_evaluate_refuses_what_it_cannot_do_and_writes_nothing(runs, tmp_path, m
     evaluate = load_script("evaluate.py")
     run_dir = tmp_path / "run"  # model.pt without the evaluations.csv that --check replays
     run_dir.mkdir()
-    (run_dir / "model.pt").write_bytes((runs[("td3_ofe.py", ())] / "model.pt").read_bytes())
+    (run_dir / "model.pt").write_bytes((runs[("sac_ofe.py", ())] / "model.pt").read_bytes())
     refused = lambda **flags: refusal(evaluate.main, evaluate.Args(str(run_dir), **flags))
     assert refused(episodes=0) == "evaluate.py: error: --episodes must be positive, not 0"
     for flags in ({"stochastic": True}, {"capture_video": True}):

@@ -53,8 +53,14 @@ def test_rl_losses_do_not_train_the_model_network():
     assert not torch.equal(agent.feats.state_dict()["encoder.weight"], before["encoder.weight"])
 
 
-@pytest.mark.parametrize("env_id", ["Walker2d-v4", "Walker2d-v5"])
-@pytest.mark.parametrize("flags", [["--ml-size", "third"], ["--ml-size", "ofe-like"], ["--freeze-model"]])
+SMOKE = [(env_id, flags) for flags in (["--ml-size", "third"], ["--ml-size", "ofe-like"], ["--freeze-model"])
+         for env_id in ("Walker2d-v4", "Walker2d-v5")]
+# the fast loop (-m "not slow") keeps the first, the paper's ML-SAC (1/3) (tests/conftest.py holds it)
+SMOKE = [pytest.param(env_id, flags, id=f"{env_id}-{flags[-1].lstrip('-')}", marks=[pytest.mark.slow] if i else [])
+         for i, (env_id, flags) in enumerate(SMOKE)]
+
+
+@pytest.mark.parametrize("env_id,flags", SMOKE)
 def test_smoke(tmp_path, env_id, flags):
     out = tmp_path / "run"
     run_script("ml_sac.py", "--env-id", env_id, "--output-dir", out, *TINY, *flags)

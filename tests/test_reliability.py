@@ -40,6 +40,7 @@ def results(run_dir):
     return [(int(r["global_step"]), *(r[k] for k in RESULTS)) for r in rows]
 
 
+@pytest.mark.slow
 @scripts
 def test_same_seed_gives_the_same_evaluations(tmp_path, script):
     a, b = tmp_path / "a", tmp_path / "b"
@@ -81,6 +82,7 @@ def everything_logged(run_dir):
     return rows, tags, weights
 
 
+@pytest.mark.slow
 @scripts
 def test_resume_after_sigkill_continues_exactly(tmp_path, script):
     reference, killed = tmp_path / "reference", tmp_path / "killed"
@@ -102,6 +104,7 @@ def test_resume_after_sigkill_continues_exactly(tmp_path, script):
     assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
 
+@pytest.mark.slow
 @scripts
 def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
     out, reference = tmp_path / "run", tmp_path / "reference"
@@ -121,6 +124,7 @@ def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
     assert all(torch.equal(weights[k], v) for k, v in everything_logged(reference)[2].items())
 
 
+@pytest.mark.slow
 @scripts
 def test_existing_results_are_refused_unless_resumed_or_overwritten(tmp_path, script):
     import tyro
@@ -281,6 +285,7 @@ def test_a_resume_drops_an_evaluation_row_cut_by_a_kill(tmp_path):
     assert [r["global_step"] for r in read_csv(path)] == ["100", "200"]
 
 
+@pytest.mark.slow
 def test_ppo_resumes_a_task_whose_state_cannot_be_saved_and_says_so(tmp_path):
     """Pendulum is no MuJoCo task: its episodes (200 steps) under way at the checkpoint (step 100) start again."""
     out = tmp_path / "run"

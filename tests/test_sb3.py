@@ -126,6 +126,7 @@ def test_an_rl_update_leaves_the_ofenet_untouched(name):
     assert all(not p.requires_grad for p in ofe.parameters())
 
 
+@pytest.mark.slow
 def test_the_aux_loss_falls_on_real_transitions(random_transitions):
     obs, act, next_obs = (x[-2000:] for x in random_transitions)  # held out: another seed than the model's env
     model = OFESAC("MlpPolicy", gym.make("HalfCheetah-v4"), learning_starts=2000, ofe_pretrain_steps=300,
@@ -156,6 +157,7 @@ def trained(request, tmp_path_factory):
     return name, model, log_dir
 
 
+@pytest.mark.slow
 def test_a_few_hundred_steps_on_hopper_through_sb3s_api(trained):
     name, model, log_dir = trained
     assert model.num_timesteps == 300 and model._n_updates == 200 and model.ofe_pretrained
@@ -170,6 +172,7 @@ def test_a_few_hundred_steps_on_hopper_through_sb3s_api(trained):
     assert math.isfinite(mean)
 
 
+@pytest.mark.slow
 def test_save_and_load_give_identical_actions(trained, tmp_path):
     name, model, _ = trained
     cls = CLASSES[name][0]
@@ -215,6 +218,7 @@ def test_bad_settings_give_one_clear_error(name, kwargs, message):
     assert e.value.__context__ is None or e.value.__suppress_context__
 
 
+@pytest.mark.slow
 def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
 

@@ -24,6 +24,8 @@ SCRIPTS = {
 }
 CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS] + [
     (script, env_id, name) for script in SCRIPTS for env_id in ("Hopper-v5", "Ant-v5") for name in ("ofe", "raw")]
+# the fast loop (-m "not slow") keeps one run of each script, OFENet on Hopper-v4 (tests/conftest.py holds it)
+CASES = [case if case[1:] == ("Hopper-v4", "ofe") else pytest.param(*case, marks=pytest.mark.slow) for case in CASES]
 
 
 @pytest.mark.parametrize("script,env_id,name", CASES)
@@ -69,6 +71,7 @@ def test_smoke(tmp_path, script, env_id, name):
     assert set(model) >= {"args", "feats", "actor"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_episodic_return_is_logged(tmp_path, script):
     out = tmp_path / "run"
@@ -76,6 +79,7 @@ def test_episodic_return_is_logged(tmp_path, script):
     assert len(tensorboard_tags(str(out))["charts/episodic_return"]) >= 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_model_pt_evaluates_the_policy_later(tmp_path, script):
     """model.pt holds what it takes to act: rebuild the agent from it and step the task."""
