@@ -171,6 +171,7 @@ def test_the_plans_checkpoint_sizes_are_the_scripts_own():
         assert suites.checkpoint_bytes(script, flags, 20_000, 17, 6) == module.checkpoint_bytes(args, 17, 6), script
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", ["sac_ofe.py", "ppo_ofe.py"])
 def test_a_real_checkpoint_is_its_replay_and_fits_the_estimate(tmp_path, script):
     out = tmp_path / "run"

@@ -107,6 +107,7 @@ def test_default_target_leaves_out_contact_forces(env_id, kwargs, obs_dim, targe
     assert ru.default_target_dim(env) == target_dim
 
 
+@pytest.mark.slow
 def test_aux_loss_explains_most_of_the_target_variance(random_transitions):
     """On real random-action transitions, the held-out loss falls below 10% of the target's variance."""
     torch.manual_seed(0)

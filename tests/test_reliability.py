@@ -35,6 +35,14 @@ RESULTS = ("return_mean", "return_std", "length_mean", "aux_loss")
 scripts = pytest.mark.parametrize("script", sorted(RUNS))
 
 
+def main(script, *flags):
+    """The script's main() on these flags, in this process."""
+    import tyro
+
+    m = load_script(script)
+    return m.main(tyro.cli(m.Args, args=list(map(str, flags)), config=(tyro.conf.FlagCreatePairsOff,)))
+
+
 def results(run_dir):
     rows = read_csv(os.path.join(run_dir, "evaluations.csv"))
     return [(int(r["global_step"]), *(r[k] for k in RESULTS)) for r in rows]
@@ -162,8 +170,8 @@ def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
     out.mkdir()
     if content is not None:
         (out / "checkpoint.pt").write_bytes(content)
-    proc = run_script(script, *RUNS[script], "--output-dir", out, "--resume", check=False)
-    assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr
+    with pytest.raises(SystemExit, match=f"^{script}: error: {message}[^\n]*$"):  # one line, in-process: fast
+        main(script, *RUNS[script], "--output-dir", out, "--resume")
 
 
 @scripts
@@ -213,8 +221,8 @@ def test_non_finite_weights_or_losses_keep_the_last_good_checkpoint_and_say_so(t
 @scripts
 def test_output_dir_that_cannot_be_created_is_refused(tmp_path, script):
     (tmp_path / "file").write_text("")
-    proc = run_script(script, *RUNS[script], "--output-dir", tmp_path / "file" / "run", check=False)
-    assert proc.returncode != 0 and "is a file" in proc.stderr and "Traceback" not in proc.stderr
+    with pytest.raises(SystemExit, match=f"^{script}: error: cannot create the output directory [^\n]* is a file$"):
+        main(script, *RUNS[script], "--output-dir", tmp_path / "file" / "run")
 
 
 @scripts
@@ -256,6 +264,7 @@ def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatc
     assert (out / "wandb_id.txt").read_text() == "first-id"
 
 
+@pytest.mark.slow
 def test_eta_waits_for_the_learning_phase(tmp_path):
     proc = run_script("sac_ofe.py", *TINY_ARGS_SAC, "--output-dir", tmp_path / "run")
     lines = [line for line in proc.stdout.splitlines() if line.startswith("step ")]
