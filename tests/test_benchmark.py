@@ -97,8 +97,9 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
                     "--results-dir", results)
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
-    assert steps == [200, 400, 600, 800, 1000, 1200, 1400, 1500]  # the row the killed run wrote past its checkpoint
-    assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps  # went, as did its scalars
+    # each once: the row and the TensorBoard scalars the killed run wrote past its checkpoint are gone
+    assert steps == [200, 400, 600, 800, 1000, 1200, 1400, 1500]
+    assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 
 

@@ -126,10 +126,10 @@ def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
     # the same as a run of 1,000 steps from the start
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--total-timesteps", "1000",
                "--output-dir", reference)
-    rows, tags, weights = everything_logged(out)
+    (rows, tags, weights), (expected_rows, expected_tags, expected_weights) = map(everything_logged, (out, reference))
     assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800, 1000]
-    assert (rows, tags) == everything_logged(reference)[:2]
-    assert all(torch.equal(weights[k], v) for k, v in everything_logged(reference)[2].items())
+    assert rows == expected_rows and tags == expected_tags and weights.keys() == expected_weights.keys()
+    assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
 
 @pytest.mark.slow
