@@ -415,15 +415,33 @@ def atomic_write(path: str, write):
         raise
 
 
+def append_csv_row(path: str, fields: tuple, row: dict):
+    """Append one row to a CSV file, fsynced; a new or empty file gets the header first. A last line that a kill
+    cut short (no trailing newline) is cut off first: appended to, it would glue two rows into one bad row."""
+    with open(path, "a+b") as f:  # every write goes to the end; truncate() still works
+        f.seek(0)
+        text = f.read()
+        kept = text if text.endswith(b"\n") else text[: text.rfind(b"\n") + 1]
+        if len(kept) < len(text):
+            f.truncate(len(kept))
+        line = ",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in fields) + "\n"
+        f.write(("" if kept else ",".join(fields) + "\n").encode() + line.encode())
+        f.flush()
+        os.fsync(f.fileno())
+
+
 class EvaluationLog:
-    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go."""
+    """evaluations.csv, one row per evaluation, flushed as it is written; on resume, rows past the checkpoint go,
+    and so does a row that a kill cut short."""
 
     def __init__(self, path: str, keep_until: int | None = None):
         self.path = path
         rows = []
         if keep_until is not None and os.path.exists(path):
             with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["global_step"]) <= keep_until]
+                # a row with fields missing (or extra) is one a kill cut short
+                rows = [r for r in csv.DictReader(f) if None not in r and None not in r.values()
+                        and r["global_step"].isdigit() and int(r["global_step"]) <= keep_until]
 
         def write(f):
             f.write((",".join(CSV_FIELDS) + "\n").encode())
@@ -432,10 +450,7 @@ class EvaluationLog:
         atomic_write(path, write)
 
     def append(self, row: dict):
-        with open(self.path, "a") as f:
-            f.write(",".join(f"{row[k]:.6g}" if isinstance(row[k], float) else str(row[k]) for k in CSV_FIELDS) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+        append_csv_row(self.path, CSV_FIELDS, row)
 
 
 def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
@@ -568,13 +583,17 @@ class Run:
                  "was written, so the same command runs again once wandb works, or without --track")
         atomic_write(id_path, lambda f: f.write(run_id.encode()))
 
+    def kept(self) -> str:
+        """What a run that stops on a numerical fault leaves to resume from."""
+        if os.path.exists(self.checkpoint_path):
+            return f"the last good checkpoint is kept in {self.checkpoint_path}"
+        return "no checkpoint was written"
+
     def log(self, step: int, means: dict, where: str):
         """Losses to TensorBoard; a non-finite one ends the run, keeping the last good checkpoint."""
         bad = [k for k, v in means.items() if not math.isfinite(v)]
         if bad:
-            kept = f"the last good checkpoint is kept in {self.checkpoint_path}" \
-                if os.path.exists(self.checkpoint_path) else "no checkpoint was written"
-            fail(f"non-finite {', '.join(bad)} {where}; {kept}")
+            fail(f"non-finite {', '.join(bad)} {where}; {self.kept()}")
         for k, v in means.items():
             self.writer.add_scalar(f"losses/{k}", v, step)
 
@@ -613,6 +632,7 @@ class Run:
                 target_var = aux_target()
                 self.writer.add_scalar("losses/aux_target_var", target_var, step)
                 aux_text += f" (target variance {target_var:.4g})"
+        self.writer.flush()  # TensorBoard holds what evaluations.csv does before the line says so
         # The random phase runs far faster than learning: its speed says nothing of the time left.
         if self.step_interval >= self.learning_starts:
             eta = time.strftime("%H:%M:%S", time.gmtime((self.args["total_timesteps"] - step) / max(sps, 1e-9)))
@@ -630,8 +650,8 @@ class Run:
         """The whole training state (`state`, with `modules`' weights checked finite) and every generator's."""
         for name, m in modules.items():
             if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
-                fail(f"non-finite {name} weights at step {step}; the last good checkpoint is kept in "
-                     f"{self.checkpoint_path}")
+                fail(f"non-finite {name} weights at step {step}; {self.kept()}")
+        self.writer.flush()  # what was logged up to the checkpoint is on disk before the checkpoint claims its step
         rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
         full = {"args": self.args, **state, "rng": rng, "step": step, "wall_time": time.time() - self.t_start}

@@ -3,15 +3,19 @@ report)."""
 
 import json
 import os
+import re
 import shlex
 import signal
 import subprocess
 import sys
 import time
 
+import gymnasium as gym
 import pandas as pd
+import pytest
+import torch
 import tyro
-from conftest import ROOT, load_script, read_csv, read_json
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, tensorboard_tags
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
@@ -49,6 +53,7 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
     assert set(iqm["method"]) == set(long["method"]) and (results / "profile.png").exists()
 
 
+@pytest.mark.slow
 def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
     results = tmp_path / "smoke"
     proc = harness("--suite", "smoke", "--results-dir", results, "--workers", 2)
@@ -60,6 +65,7 @@ def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
     assert "12 finished already, 0 to run" in again.stdout and "start:" not in again.stdout
 
 
+@pytest.mark.slow
 def test_smoke_suite_through_a_local_ray_instance(tmp_path):
     # Two of the smoke suite's methods (an off-policy and the on-policy script): the local test above runs them all.
     results, methods = tmp_path / "smoke", ("sac-ofe", "ppo-ofe")
@@ -69,27 +75,35 @@ def test_smoke_suite_through_a_local_ray_instance(tmp_path):
     check_smoke_results(results, methods, kept=True)
 
 
+@pytest.mark.slow
 def test_a_killed_harness_resumes_the_suite(tmp_path):
     results = tmp_path / "quick"
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac-ofe",
            "--total-timesteps", "1500", "--workers", "1", "--results-dir", str(results)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     second = results / "Hopper-v4" / "sac-ofe" / "seed2"
+    log = second / "log.txt"
     deadline = time.time() + 400
-    while not (second / "checkpoint.pt").exists() and proc.poll() is None and time.time() < deadline:
+    # the evaluation of step 400 is past the first checkpoint (300-odd, at an episode's end) and before the second
+    while not (log.exists() and "step 400/1500" in log.read_text()) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # the harness; its run dies with it
     proc.wait()
-    assert (second / "checkpoint.pt").exists() and len(read_csv(second / "evaluations.csv")) < 7
+    checkpoint = torch.load(second / "checkpoint.pt", weights_only=False)["step"]
+    rows = read_csv(second / "evaluations.csv")
+    assert 300 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
 
     again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 1500, "--workers", 1,
                     "--results-dir", results)
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
+    # each once: the row and the TensorBoard scalars the killed run wrote past its checkpoint are gone
     assert steps == [200, 400, 600, 800, 1000, 1200, 1400, 1500]
+    assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 
 
+@pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
     # a task that exists, with discrete actions, which the script refuses when its run starts
@@ -163,6 +177,42 @@ def test_the_plans_checkpoint_sizes_are_the_scripts_own():
         assert suites.checkpoint_bytes(script, flags, 20_000, 17, 6) == module.checkpoint_bytes(args, 17, 6), script
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("script", ["sac_ofe.py", "ppo_ofe.py"])
+def test_a_real_checkpoint_is_its_replay_and_fits_the_estimate(tmp_path, script):
+    out = tmp_path / "run"
+    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS[script], "--checkpoint-frequency",
+               "100")
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    replay = state["replay"]["data"]
+    stored = replay.numel() * replay.element_size()
+    module = load_script(script)
+    args = module.Args(**{**state["args"], "total_timesteps": len(replay)})  # a replay of that many, full
+    assert replay.shape[1] == 2 * 11 + 3 + 2 and module.checkpoint_bytes(args, 11, 3) - 64 * 2**20 == stored
+    size = (out / "checkpoint.pt").stat().st_size
+    assert stored < size < stored + 16 * 2**20  # the networks and optimisers: a few MB beside the replay
+
+
+def test_the_readmes_checkpoint_sizes_are_the_scripts_estimates():
+    """"108 MB for Hopper, ..., 3.1 GB for Humanoid at 1M steps": each script's estimate at its defaults (1M steps,
+    a replay of 1M), less the 64 MiB it allows for the networks and optimisers."""
+    text = " ".join(open(os.path.join(ROOT, "README.md")).read().split())
+    sizes = re.search(r"so (\d.*?) at 1M steps", text).group(1).split(", ")
+    tasks = {"Hopper": [("Hopper-v4", {})], "HalfCheetah and Walker2d": [("HalfCheetah-v4", {}), ("Walker2d-v4", {})],
+             "Ant (111-d)": [("Ant-v4", {"use_contact_forces": True})], "Humanoid": [("Humanoid-v4", {})]}
+    assert [size.split(" for ", 1)[1] for size in sizes] == list(tasks)
+    for size in sizes:
+        number, unit = size.split(" for ")[0].split()
+        for env_id, kwargs in tasks[size.split(" for ", 1)[1]]:
+            env = gym.make(env_id, **kwargs)
+            dims = env.observation_space.shape[0], env.action_space.shape[0]
+            for script in ("sac_ofe.py", "td3_ofe.py", "ml_sac.py", "ppo_ofe.py"):
+                module = load_script(script)
+                replay = module.checkpoint_bytes(module.Args(), *dims) - 64 * 2**20
+                decimals = len(number.partition(".")[2])
+                assert f"{replay / {'MB': 1e6, 'GB': 1e9}[unit]:.{decimals}f}" == number, (script, env_id, replay)
+
+
 def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_resumes_with_its_name(tmp_path):
     run = {"run_dir": str(tmp_path), "steps": 600}
     (tmp_path / "evaluations.csv").write_text("global_step,return_mean\n200,1.0\n400,2.0\n")
@@ -186,6 +236,7 @@ def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_res
     assert commands["sac-ofe"][-1] == "--overwrite"
 
 
+@pytest.mark.slow
 def test_throughput_quick_mode_times_every_script(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "throughput.py"), "--quick", "--output",
                            str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=900)

@@ -7,6 +7,7 @@ import shlex
 import subprocess
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -19,22 +20,36 @@ VARIANTS = [(s, ()) for s in SCRIPTS] + [("sac_ofe.py", ("--no-ofe",)), ("ppo_of
                                          ("ppo_ofe.py", ("--ofe-standardize",))]
 
 
+class Runs(dict):
+    """A tiny run per variant, made when a test first asks for it (the fast loop asks for few); "ant": Ant-v4 with
+    its 111-d observation for SAC, whose env kwargs must come back."""
+
+    def __init__(self, tmp_path_factory):
+        super().__init__()
+        self.tmp_path_factory = tmp_path_factory
+
+    def __missing__(self, variant):
+        run_dir = self.tmp_path_factory.mktemp("runs") / "run"
+        if variant == "ant":
+            run_script("sac_ofe.py", "--output-dir", run_dir, *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4",
+                       "--env-kwargs", '{"use_contact_forces": true}', "--total-timesteps", "200")
+        else:
+            script, flags = variant
+            run_script(script, "--output-dir", run_dir, *TINY_ARGS[script], *flags)
+        self[variant] = run_dir
+        return run_dir
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """One tiny run per variant; Ant-v4 with its 111-d observation for SAC, whose env kwargs must come back."""
-    out = {}
-    for script, flags in VARIANTS:
-        run_dir = tmp_path_factory.mktemp("runs") / f"{script[:-3]}{''.join(flags)}"
-        run_script(script, "--output-dir", run_dir, *TINY_ARGS[script], *flags)
-        out[(script, flags)] = run_dir
-    ant = tmp_path_factory.mktemp("runs") / "ant"
-    run_script("sac_ofe.py", "--output-dir", ant, *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4", "--env-kwargs",
-               '{"use_contact_forces": true}', "--total-timesteps", "200")
-    out["ant"] = ant
-    return out
+    return Runs(tmp_path_factory)
 
 
-@pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: v[0] + "".join(v[1]))
+FAST = [("sac_ofe.py", ()), ("ppo_ofe.py", ())]  # what -m "not slow" checks: an off-policy run and PPO
+
+
+@pytest.mark.parametrize("variant", [v if v in FAST else pytest.param(v, marks=pytest.mark.slow) for v in VARIANTS],
+                         ids=lambda v: v[0] + "".join(v[1]))
 def test_check_replays_the_last_evaluation_exactly(runs, variant):
     run_dir = runs[variant]
     proc = run_script("evaluate.py", run_dir, "--check")
@@ -60,6 +75,7 @@ def test_check_fails_in_one_line_when_model_pt_is_another_policy(runs, tmp_path)
     assert "off by" in errors[0] and not read_json(other / "evaluate.json")["check"]["match"]
 
 
+@pytest.mark.slow
 def test_scores_a_run_from_its_file_alone_with_the_saved_env_kwargs(runs):
     run_dir = runs["ant"]
     proc = run_script("evaluate.py", run_dir, "--episodes", "3", "--seed", "5", "--stochastic")
@@ -78,6 +94,7 @@ def one_error_line(proc):
     return errors[0]
 
 
+@pytest.mark.slow
 def test_bad_runs_get_one_line(runs, tmp_path):
     assert "no model.pt" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
     (tmp_path / "model.pt").write_bytes(b"not a model")
@@ -107,24 +124,31 @@ def decode(path):
     return count, np.stack(kept)
 
 
+@pytest.mark.slow
 def test_training_films_each_evaluation_and_evaluate_films_its_episodes(tmp_path):
-    pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
-    if ru.video_backend():
-        pytest.fail(f"no headless rendering here: {ru.video_backend()}")
+    if ru.video_backend():  # the [video] extra is part of [dev], and CI renders headless: a failure, not a skip
+        pytest.fail(f"no video here: {ru.video_backend()}")
     run_dir = tmp_path / "run"
-    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--capture-video")
+    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--eval-episodes", "1",
+               "--capture-video")
     rows = read_csv(run_dir / "evaluations.csv")
-    videos = sorted(os.listdir(run_dir / "videos"))
-    assert videos == sorted(f"step{r['global_step']}.mp4" for r in rows)
-    run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video")
+    assert sorted(os.listdir(run_dir / "videos")) == sorted(f"step{r['global_step']}.mp4" for r in rows)
+    for r in rows:  # the evaluation's one episode: a frame after the reset and one a step
+        assert decode(run_dir / "videos" / f"step{r['global_step']}.mp4")[0] == float(r["length_mean"]) + 1
+    run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video", "--video-dir", tmp_path / "films")
     result = read_json(run_dir / "evaluate.json")
-    assert [os.path.basename(v) for v in result["videos"]] == ["episode0.mp4", "episode1.mp4"]
-    run_script("evaluate.py", run_dir, "--episodes", "1", "--capture-video", "--video-dir", tmp_path / "one")
-    result = read_json(run_dir / "evaluate.json")
-    count, frames = decode(tmp_path / "one" / "episode0.mp4")
-    # one frame after the reset and one a step, MuJoCo's default 480 x 480 RGB; the agent moves
-    assert count == result["length_mean"] + 1 and frames.shape[1:] == (480, 480, 3)
+    assert result["videos"] == [str(tmp_path / "films" / f"episode{i}.mp4") for i in range(2)]
+    assert sum(decode(path)[0] for path in result["videos"]) == 2 * (result["length_mean"] + 1)
+    _, frames = decode(result["videos"][0])
+    assert frames.shape[1:] == (480, 480, 3)  # MuJoCo's default 480 x 480 RGB
     assert frames.astype(float).std(0).mean() > 0.5, "the frames do not change"
+    # episode 0 starts from the reset with seed 0, seen by the task's tracking camera, not by the free one
+    views = {}
+    for name, kwargs in (("track", {"camera_name": "track"}), ("free", {})):
+        env = gym.make("Hopper-v4", render_mode="rgb_array", **kwargs)
+        env.reset(seed=0)
+        views[name] = np.abs(frames[0].astype(float) - env.render()).mean()
+    assert views["track"] < 5 and views["free"] > 30, views
 
 
 def test_policies_act_in_unit_space_on_a_scaled_action_range():
@@ -150,10 +174,63 @@ def test_policies_act_in_unit_space_on_a_scaled_action_range():
     assert torch.equal(unit_range.to_env(torch.tensor([[0.3, -2.0, 1.0]])), torch.tensor([[0.3, -1.0, 1.0]]))
 
 
-def test_evaluate_loads_no_training_code():
-    """evaluate.py reads a script's classes; main() must not run on import."""
-    src = open(os.path.join(ROOT, "evaluate.py")).read()
-    assert "exec_module" in src and ".main(" not in src
+def test_evaluate_runs_none_of_the_training_code(runs, monkeypatch):
+    """evaluate.py imports the run's script for its classes: no main(), no argument parsing, no run directory."""
+    import tyro
+
+    evaluate = load_script("evaluate.py")
+
+    def training(*args, **kwargs):
+        raise AssertionError("evaluate.py ran the script's training code")
+
+    monkeypatch.setattr(tyro, "cli", training)
+    monkeypatch.setattr(ru.Run, "__init__", training)
+    run_dir = runs[("sac_ofe.py", ())]
+    before = set(os.listdir(run_dir))
+    result = evaluate.main(evaluate.Args(str(run_dir), episodes=1))
+    assert result["script"] == "sac_ofe.py" and set(os.listdir(run_dir)) == before | {"evaluate.json"}
+
+
+def refusal(main, args):
+    """The one line a refusal prints, made in-process."""
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    message = str(e.value)
+    assert "\n" not in message
+    return message
+
+
+def test_evaluate_refuses_what_it_cannot_do_and_writes_nothing(runs, tmp_path, monkeypatch):
+    evaluate = load_script("evaluate.py")
+    run_dir = tmp_path / "run"  # model.pt without the evaluations.csv that --check replays
+    run_dir.mkdir()
+    (run_dir / "model.pt").write_bytes((runs[("sac_ofe.py", ())] / "model.pt").read_bytes())
+    refused = lambda **flags: refusal(evaluate.main, evaluate.Args(str(run_dir), **flags))
+    assert refused(episodes=0) == "evaluate.py: error: --episodes must be positive, not 0"
+    for flags in ({"stochastic": True}, {"capture_video": True}):
+        assert refused(check=True, **flags).startswith("evaluate.py: error: --check replays the run's own "
+                                                       "deterministic evaluation: it takes no --stochastic or")
+    assert "--check needs the run's evaluations.csv" in refused(check=True)
+    (run_dir / "evaluations.csv").write_text(",".join(ru.CSV_FIELDS) + "\n")  # the header, no row
+    assert "has no readable last row" in refused(check=True)
+    monkeypatch.setattr(ru, "video_backend", lambda: "no MuJoCo rendering backend works here (a test)")
+    assert refused(capture_video=True) == \
+        "evaluate.py: error: --capture-video: no MuJoCo rendering backend works here (a test)"
+    assert sorted(os.listdir(run_dir)) == ["evaluations.csv", "model.pt"]  # no evaluate.json, no videos
+
+
+def test_a_training_run_without_video_says_so_and_trains_on(tmp_path, monkeypatch, capsys):
+    import tyro
+
+    sac = load_script("sac_ofe.py")
+    monkeypatch.setattr(ru, "video_backend", lambda: "no MuJoCo rendering backend works here (a test)")
+    out = tmp_path / "run"
+    sac.main(tyro.cli(sac.Args, args=[*TINY_ARGS["sac_ofe.py"], "--output-dir", str(out), "--capture-video"],
+                      config=(tyro.conf.FlagCreatePairsOff,)))
+    assert "--capture-video: no MuJoCo rendering backend works here (a test); training goes on without video" in \
+        capsys.readouterr().err
+    assert len(read_csv(out / "evaluations.csv")) == 2 and (out / "model.pt").exists()
+    assert not (out / "videos").exists()
 
 
 def test_a_killed_run_is_scored_from_its_last_checkpoint_and_says_so(tmp_path):
@@ -186,7 +263,7 @@ def test_a_video_dir_under_a_file_is_refused_before_any_episode(tmp_path):
 
 
 def test_one_episode_is_one_episode_and_the_video_is_named(tmp_path):
-    pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
+    import imageio_ffmpeg  # noqa: F401  (the [video] extra is part of [dev]: a missing one fails, not skips)
     if ru.video_backend():
         pytest.fail(f"no headless rendering here: {ru.video_backend()}")
     run_dir = tmp_path / "run"
@@ -219,7 +296,7 @@ def command_blocks(page):
 def test_the_docs_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
     """Its commands, word for word, from a folder that holds no results (the scripts read from the clone).
     The example lives on docs/reference.md (its evaluate/film section), which the README links."""
-    pytest.importorskip("imageio_ffmpeg", reason="the [video] extra is part of [dev]: CI installs it")
+    import imageio_ffmpeg  # noqa: F401  (the [video] extra is part of [dev]: a missing one fails, not skips)
     if ru.video_backend():
         pytest.fail(f"no headless rendering here: {ru.video_backend()}")
     found = [(page, b) for page in DOC_PAGES for b in command_blocks(page)

@@ -1,10 +1,11 @@
 """Kills, resumes, seeds, numerical faults and bad run directories: no run lost, no result corrupted."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
-import time
+from dataclasses import asdict
 from unittest import mock
 
 import pytest
@@ -16,11 +17,13 @@ import run_utils as ru
 OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
               "--ofe-pretrain-steps", "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200",
               "--eval-episodes", "2", "--log-frequency", "100", "--threads", "1"]
-RUNS = {  # 800 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint comes soon after
+# 800 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint falls at the first episode
+# end (PPO: rollout end) from step 300 on, the next from step 600 on
+RUNS = {
     "sac_ofe.py": OFF_POLICY,
     "td3_ofe.py": OFF_POLICY,
     "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
-                   "--ofe-pretrain-steps", "20", "--horizon", "200", "--minibatch-size", "64", "--update-epochs", "2",
+                   "--ofe-pretrain-steps", "20", "--horizon", "100", "--minibatch-size", "64", "--update-epochs", "2",
                    "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1"],
 }
 RUNS["ml_sac.py"] = [a.replace("--ofe-", "--ml-") for a in OFF_POLICY]
@@ -32,11 +35,20 @@ RESULTS = ("return_mean", "return_std", "length_mean", "aux_loss")
 scripts = pytest.mark.parametrize("script", sorted(RUNS))
 
 
+def main(script, *flags):
+    """The script's main() on these flags, in this process."""
+    import tyro
+
+    m = load_script(script)
+    return m.main(tyro.cli(m.Args, args=list(map(str, flags)), config=(tyro.conf.FlagCreatePairsOff,)))
+
+
 def results(run_dir):
     rows = read_csv(os.path.join(run_dir, "evaluations.csv"))
     return [(int(r["global_step"]), *(r[k] for k in RESULTS)) for r in rows]
 
 
+@pytest.mark.slow
 @scripts
 def test_same_seed_gives_the_same_evaluations(tmp_path, script):
     a, b = tmp_path / "a", tmp_path / "b"
@@ -46,54 +58,108 @@ def test_same_seed_gives_the_same_evaluations(tmp_path, script):
     assert len(results(a)) == 4 and results(a)[-1][4] != ""  # aux_loss is part of what must match
 
 
-def kill_after_first_checkpoint(script, out, *flags):
+def checkpoint_step(run_dir):
+    return torch.load(run_dir / "checkpoint.pt", weights_only=False)["step"]
+
+
+def kill_past_the_first_checkpoint(script, out, *flags):
+    """SIGKILL the run once it has logged the evaluation of step 400, past its first checkpoint (300-odd) and before
+    its second (600 on): the resume must drop what the killed run wrote after its checkpoint."""
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
     cmd = [sys.executable, os.path.join(ROOT, script), *RUNS[script], *flags, "--output-dir", str(out)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while not (out / "checkpoint.pt").exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    for line in proc.stdout:  # the progress line comes once the row and the TensorBoard scalars are on disk
+        if line.startswith("step 400/"):
+            break
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    assert 300 <= checkpoint_step(out) < 400, "the kill did not land between the first and the second checkpoint"
 
 
+TIMING = ("sps", "wall_time_s")
+
+
+def everything_logged(run_dir):
+    """Every column of evaluations.csv but the timings, every TensorBoard scalar but the SPS, model.pt's weights."""
+    rows = [{k: v for k, v in r.items() if k not in TIMING} for r in read_csv(run_dir / "evaluations.csv")]
+    tags = {tag: values for tag, values in tensorboard_tags(str(run_dir)).items() if tag != "charts/SPS"}
+    model = torch.load(run_dir / "model.pt", weights_only=True)
+    weights = {f"{k}.{name}": v for k, m in model.items() if isinstance(m, dict) and k != "args"
+               for name, v in m.items() if isinstance(v, torch.Tensor)}
+    return rows, tags, weights
+
+
+@pytest.mark.slow
 @scripts
 def test_resume_after_sigkill_continues_exactly(tmp_path, script):
     reference, killed = tmp_path / "reference", tmp_path / "killed"
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", reference)
-    kill_after_first_checkpoint(script, killed, "--checkpoint-frequency", "300")
-    assert len(results(killed)) < 4  # it was interrupted
+    kill_past_the_first_checkpoint(script, killed, "--checkpoint-frequency", "300")
+    step = checkpoint_step(killed)
+    # what the resume must drop: an evaluation row and TensorBoard scalars past the checkpoint
+    assert [r["global_step"] for r in read_csv(killed / "evaluations.csv")] == ["200", "400"]
+    assert any(s > step for s, _ in tensorboard_tags(str(killed))["charts/step_score"])
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", killed, "--resume")
 
-    steps = [r[0] for r in results(killed)]
-    assert steps == [200, 400, 600, 800]  # every evaluation exactly once, in order
-    assert results(killed) == results(reference)  # and the same as a run never interrupted
-    tb_steps = [step for step, _ in tensorboard_tags(str(killed))["charts/step_score"]]
-    assert tb_steps == steps  # TensorBoard hides what the killed run logged past its checkpoint
+    rows, tags, weights = everything_logged(killed)
+    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800]  # every evaluation exactly once, in order
+    expected_rows, expected_tags, expected_weights = everything_logged(reference)
+    assert rows == expected_rows and tags.keys() == expected_tags.keys()  # and the same as a run never interrupted
+    for tag, values in expected_tags.items():
+        assert tags[tag] == values, tag
+    assert weights.keys() == expected_weights.keys() and len(weights) > 10
+    assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
 
+@pytest.mark.slow
 @scripts
 def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
-    out = tmp_path / "run"
-    kill_after_first_checkpoint(script, out, "--checkpoint-frequency", "300")
+    out, reference = tmp_path / "run", tmp_path / "reference"
+    kill_past_the_first_checkpoint(script, out, "--checkpoint-frequency", "300")
+    files = {name: (out / name).read_bytes() for name in ("checkpoint.pt", "evaluations.csv")}
     resume = [*RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume"]
     proc = run_script(script, *resume, "--seed", "2", check=False)
     assert proc.returncode != 0 and "--seed" in proc.stderr and "Traceback" not in proc.stderr
+    assert {name: (out / name).read_bytes() for name in files} == files  # refused before anything changed
     run_script(script, *resume, "--total-timesteps", "1000")
-    assert results(out)[-1][0] == 1000
+    # the same as a run of 1,000 steps from the start
+    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--total-timesteps", "1000",
+               "--output-dir", reference)
+    (rows, tags, weights), (expected_rows, expected_tags, expected_weights) = map(everything_logged, (out, reference))
+    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800, 1000]
+    assert rows == expected_rows and tags == expected_tags and weights.keys() == expected_weights.keys()
+    assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
 
+@pytest.mark.slow
 @scripts
 def test_existing_results_are_refused_unless_resumed_or_overwritten(tmp_path, script):
+    import tyro
+
     out = tmp_path / "run"
     run = RUNS[script]
-    tiny = [*run[:2], "--total-timesteps", "250", *run[4:], "--checkpoint-frequency", "0", "--output-dir", out]
+    tiny = [*run[:2], "--total-timesteps", "250", *run[4:], "--checkpoint-frequency", "0", "--output-dir", str(out)]
     run_script(script, *tiny)
-    before = (out / "evaluations.csv").read_text()
+    files = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"config.json", "evaluations.csv", "model.pt"} <= files.keys()
     proc = run_script(script, *tiny, check=False)
     assert proc.returncode != 0 and "another run's results" in proc.stderr
-    assert (out / "evaluations.csv").read_text() == before  # nothing lost
+    # --overwrite with a setting refused, however late the refusal (the task, the target, the replay's memory,
+    # the disk): nothing is deleted
+    m = load_script(script)
+    parse = lambda *flags: tyro.cli(m.Args, args=[*tiny, "--overwrite", *flags], config=(tyro.conf.FlagCreatePairsOff,))
+    buffer = "--ofe-buffer-size" if script == "ppo_ofe.py" else "--buffer-size"
+    late = {"no_such_option": ["--env-kwargs", '{"no_such_option": 1}'],
+            "no memory": [buffer, "100000000000", "--total-timesteps", "100000000000"]}
+    late.update({} if script == "ml_sac.py" else {"--ofe-target-dim": ["--ofe-target-dim", "99"]})
+    for message, flags in late.items():
+        with pytest.raises(SystemExit, match=message):
+            m.main(parse(*flags))
+    with mock.patch.object(ru.shutil, "disk_usage", return_value=mock.Mock(free=1000)):
+        with pytest.raises(SystemExit, match="GiB free, less than a checkpoint needs"):
+            m.main(parse("--checkpoint-frequency", "100"))
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == files  # nothing lost
     run_script(script, *tiny, "--overwrite")
 
 
@@ -104,29 +170,59 @@ def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
     out.mkdir()
     if content is not None:
         (out / "checkpoint.pt").write_bytes(content)
-    proc = run_script(script, *RUNS[script], "--output-dir", out, "--resume", check=False)
-    assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr
+    with pytest.raises(SystemExit, match=f"^{script}: error: {message}[^\n]*$"):  # one line, in-process: fast
+        main(script, *RUNS[script], "--output-dir", out, "--resume")
 
 
 @scripts
 def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script):
+    """Checkpoints every 50 steps: the off-policy scripts write some in the random phase, before the huge learning rate
+    can do harm; PPO's first would come at the end of its first rollout, which already fails."""
     out = tmp_path / "run"
-    proc = run_script(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "250",
+    proc = run_script(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "50",
                       "--output-dir", out, check=False)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert "non-finite" in last and "step" in last, proc.stderr
-    if (out / "checkpoint.pt").exists():  # whatever checkpoint is left holds finite weights
-        state = torch.load(out / "checkpoint.pt", weights_only=False)
-        for module in state["agent"]["modules"].values():
-            assert all(torch.isfinite(v).all() for v in module.values() if v.is_floating_point())
+    if script == "ppo_ofe.py":
+        assert last.endswith("; no checkpoint was written") and not (out / "checkpoint.pt").exists()
+        return
+    assert last.endswith(f"; the last good checkpoint is kept in {out / 'checkpoint.pt'}")
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert 50 <= state["step"] <= 200  # written before learning began
+    for module in state["agent"]["modules"].values():
+        assert all(torch.isfinite(v).all() for v in module.values() if v.is_floating_point())
+
+
+def test_non_finite_weights_or_losses_keep_the_last_good_checkpoint_and_say_so(tmp_path):
+    sac = load_script("sac_ofe.py")
+    run = ru.Run(asdict(sac.Args(output_dir=str(tmp_path / "run"), checkpoint_frequency=100)), 0)
+    run.start(0, None, "a test")
+    good, bad = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
+    with torch.no_grad():
+        bad.weight[0, 0] = float("nan")
+    path = tmp_path / "run" / "checkpoint.pt"
+    with pytest.raises(SystemExit, match="^non-finite actor weights at step 100; no checkpoint was written$"):
+        run.save_checkpoint(100, {"actor": bad}, {})
+    with pytest.raises(SystemExit, match="^non-finite qf_loss here; no checkpoint was written$"):
+        run.log(100, {"qf_loss": float("inf"), "actor_loss": 1.0}, "here")
+    assert not path.exists()
+    run.save_checkpoint(100, {"actor": good}, {})
+    saved = path.read_bytes()
+    kept = re.escape(f"the last good checkpoint is kept in {path}")
+    with pytest.raises(SystemExit, match=f"^non-finite qf weights at step 200; {kept}$"):
+        run.save_checkpoint(200, {"actor": good, "qf": bad}, {})
+    with pytest.raises(SystemExit, match=f"^non-finite qf_loss here; {kept}$"):
+        run.log(200, {"qf_loss": float("nan")}, "here")
+    assert path.read_bytes() == saved  # nothing written over it
+    run.writer.close()
 
 
 @scripts
 def test_output_dir_that_cannot_be_created_is_refused(tmp_path, script):
     (tmp_path / "file").write_text("")
-    proc = run_script(script, *RUNS[script], "--output-dir", tmp_path / "file" / "run", check=False)
-    assert proc.returncode != 0 and "is a file" in proc.stderr and "Traceback" not in proc.stderr
+    with pytest.raises(SystemExit, match=f"^{script}: error: cannot create the output directory [^\n]* is a file$"):
+        main(script, *RUNS[script], "--output-dir", tmp_path / "file" / "run")
 
 
 @scripts
@@ -168,8 +264,46 @@ def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatc
     assert (out / "wandb_id.txt").read_text() == ids[0]
 
 
+@pytest.mark.slow
 def test_eta_waits_for_the_learning_phase(tmp_path):
     proc = run_script("sac_ofe.py", *TINY_ARGS_SAC, "--output-dir", tmp_path / "run")
     lines = [line for line in proc.stdout.splitlines() if line.startswith("step ")]
     assert "ETA once learning has run for a while" in lines[0]  # the interval to step 150 began in the random phase
     assert "ETA 00:" in lines[-1]
+
+
+def test_a_row_cut_by_a_kill_is_cut_off_before_the_next_is_appended(tmp_path):
+    path, fields = tmp_path / "scores.csv", ("a", "b")
+    ru.append_csv_row(str(path), fields, {"a": 1, "b": 0.5})
+    path.write_text(path.read_text() + "2,0.")  # the kill
+    ru.append_csv_row(str(path), fields, {"a": 3, "b": 1.25})
+    assert path.read_text() == "a,b\n1,0.5\n3,1.25\n"
+    path.write_text("a,")  # the header itself cut short
+    ru.append_csv_row(str(path), fields, {"a": 3, "b": 1.25})
+    assert path.read_text() == "a,b\n3,1.25\n"
+
+
+def test_a_resume_drops_an_evaluation_row_cut_by_a_kill(tmp_path):
+    path = tmp_path / "evaluations.csv"
+    log = ru.EvaluationLog(str(path))
+    for step in (100, 200):
+        log.append({"global_step": step, "return_mean": 1.5, "return_std": 0.0, "length_mean": 10.0, "aux_loss": "",
+                    "sps": 99.0, "wall_time_s": 1.0})
+    path.write_text(path.read_text() + "3")  # the kill cut the row of step 300 after its first digit
+    ru.EvaluationLog(str(path), keep_until=200)
+    assert [r["global_step"] for r in read_csv(path)] == ["100", "200"]
+
+
+@pytest.mark.slow
+def test_ppo_resumes_a_task_whose_state_cannot_be_saved_and_says_so(tmp_path):
+    """Pendulum is no MuJoCo task: its episodes (200 steps) under way at the checkpoint (step 100) start again."""
+    out = tmp_path / "run"
+    flags = ["--env-id", "Pendulum-v1", "--learning-starts", "50", "--ofe-pretrain-steps", "10", "--horizon", "50",
+             "--minibatch-size", "25", "--update-epochs", "1", "--ofe-batch-size", "32", "--eval-frequency", "100",
+             "--eval-episodes", "1", "--checkpoint-frequency", "100", "--threads", "1", "--output-dir", out]
+    run_script("ppo_ofe.py", *flags, "--total-timesteps", "150")
+    assert checkpoint_step(out) == 100
+    proc = run_script("ppo_ofe.py", *flags, "--total-timesteps", "400", "--resume")
+    assert "resume: this task's state cannot be saved, so its episodes start again" in proc.stderr
+    assert [int(r["global_step"]) for r in read_csv(out / "evaluations.csv")] == [100, 200, 300, 400]
+    assert tensorboard_tags(str(out))["charts/episodic_length"] == [(300, 200.0)]  # begun again at step 100

@@ -147,6 +147,7 @@ def test_an_rl_update_leaves_the_ofenet_untouched(name):
     assert all(not p.requires_grad for p in ofe.parameters())
 
 
+@pytest.mark.slow
 def test_the_aux_loss_falls_on_real_transitions(random_transitions):
     obs, act, next_obs = (x[-2000:] for x in random_transitions)  # held out: another seed than the model's env
     model = OFESAC("MlpPolicy", gym.make("HalfCheetah-v4"), learning_starts=2000, ofe_pretrain_steps=300,
@@ -199,6 +200,7 @@ def trained(request, tmp_path_factory):
     return name, model, log_dir
 
 
+@pytest.mark.slow
 def test_a_few_hundred_steps_on_hopper_through_sb3s_api(trained):
     name, model, log_dir = trained
     assert model.num_timesteps == 300 and model._n_updates == 200 and model.ofe_pretrained
@@ -213,6 +215,7 @@ def test_a_few_hundred_steps_on_hopper_through_sb3s_api(trained):
     assert math.isfinite(mean)
 
 
+@pytest.mark.slow
 def test_save_and_load_give_identical_actions(trained, tmp_path):
     name, model, _ = trained
     cls = CLASSES[name][0]
@@ -310,6 +313,7 @@ def test_sb3s_arguments_are_positional_in_sb3s_order(name):
     with pytest.raises(TypeError, match=f"{name}: multiple values for argument 'learning_rate'"):
         cls("MlpPolicy", env, 1e-3, learning_rate=1e-3)
 
+
 def run_check(output, **flags):
     """benchmark/sb3_check.py at a tiny budget on Hopper-v4; flags override its arguments."""
     flags = {"env_id": "Hopper-v4", "total_timesteps": 300, "learning_starts": 100, "ofe_pretrain_steps": 20,
@@ -322,6 +326,7 @@ def run_check(output, **flags):
                           env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
 
 
+@pytest.mark.slow
 def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
 

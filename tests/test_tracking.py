@@ -5,11 +5,11 @@ import os
 import re
 
 import pytest
+import wandb  # noqa: F401  (--track needs the [track] extra, which [dev] installs: missing, it fails rather than skips)
 from conftest import TINY_ARGS, run_script
 
 import run_utils as ru
 
-pytest.importorskip("wandb", reason="--track needs the [track] extra; [dev] installs it")
 SCRIPT = "ppo_ofe.py"  # the fastest tiny run; the tracking code is run_utils.Run's, the same for every script
 
 
