@@ -179,13 +179,16 @@ def same_run(command: list, other: list) -> bool:
 
 
 def status(run: dict) -> str:
-    """finished (its evaluations reached the target), changed (they did, for a command that the suite no longer
-    gives: it runs again), resumable (a checkpoint), or new."""
+    """finished (its evaluations reached the target and it ended: model.pt or run_summary.json), changed (it
+    finished, for a command that the suite no longer gives: it runs again), resumable (a checkpoint), or new."""
     csv_path = os.path.join(run["run_dir"], "evaluations.csv")
     try:
         with open(csv_path) as f:
             last = f.read().strip().splitlines()[-1].split(",")[0]
-        if int(last) >= run["steps"]:
+        # The last row comes before model.pt: a run killed between them has not finished. model.pt is not stored in
+        # git, run_summary.json is (the harness writes it once the run exits cleanly).
+        ended = any(os.path.exists(os.path.join(run["run_dir"], f)) for f in ("model.pt", "run_summary.json"))
+        if int(last) >= run["steps"] and ended:
             try:  # run.json says what made the evaluations (the harness writes it as the run starts)
                 made_by = report.read_json(os.path.join(run["run_dir"], "run.json"))["command"]
             except (OSError, ValueError, KeyError, TypeError):

@@ -3,7 +3,8 @@
     python benchmark/store.py benchmark/results/ppo-arms            # list finished and unfinished runs
     python benchmark/store.py benchmark/results/short --git-add      # and stage the finished runs' files
 
-A run is finished when its evaluations.csv reached the target steps its run.json names. Each finished run gets
+A run is finished when its evaluations.csv reached the target steps its run.json names and it ended (model.pt,
+or the run_summary.json of a stored run). Each finished run gets
 its run_summary.json (the harness writes it as the run ends; here it is written for runs that lack one, from
 their TensorBoard events), and --git-add stages its evaluations.csv, config.json, run.json and run_summary.json.
 """
@@ -66,7 +67,8 @@ def main(args: Args) -> int:
             if "run.json" not in files:
                 continue
             last, steps = finished_steps(root)
-            if last is None or last < steps:
+            ended = "model.pt" in files or "run_summary.json" in files  # the last row comes before model.pt
+            if last is None or last < steps or not ended:
                 unfinished.append(f"{root} (step {last} of {steps})")
                 continue
             if "run_summary.json" not in files:

@@ -222,6 +222,9 @@ def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_res
     assert (tmp_path / "checkpoint.pt").exists()
     with open(tmp_path / "evaluations.csv", "a") as f:
         f.write("600,3.0\n")
+    # the last row is written before model.pt: a run killed between the two has not finished
+    assert harness_module.status(run) == "resumable"
+    (tmp_path / "model.pt").write_bytes(b"x")
     harness_module.remove_checkpoint(run)
     assert not (tmp_path / "checkpoint.pt").exists() and harness_module.status(run) == "finished"
     # a run begun by the harness of before (exp_name sac_ofe for SAC too) resumes under that name, as --resume needs

@@ -77,7 +77,7 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     meta["command"] = [*meta["command"], "--gamma", "0.9"]
     (clone / "Hopper-v4" / "ppo" / "seed1" / "run.json").write_text(json.dumps(meta))
     plan = harness(*flags, "--results-dir", clone, "--dry-run")
-    assert "0 finished already, 1 to run" in plan.stdout and "[changed]" in plan.stdout
+    assert "0 finished already, 1 to run" in plan.stdout and "# Hopper-v4/ppo/seed1: changed" in plan.stdout
 
 
 def test_the_same_run_wherever_the_repository_lies():
