@@ -193,10 +193,10 @@ def test_a_real_checkpoint_is_its_replay_and_fits_the_estimate(tmp_path, script)
     assert stored < size < stored + 16 * 2**20  # the networks and optimisers: a few MB beside the replay
 
 
-def test_the_readmes_checkpoint_sizes_are_the_scripts_estimates():
+def test_the_documented_checkpoint_sizes_are_the_scripts_estimates():
     """"108 MB for Hopper, ..., 3.1 GB for Humanoid at 1M steps": each script's estimate at its defaults (1M steps,
     a replay of 1M), less the 64 MiB it allows for the networks and optimisers."""
-    text = " ".join(open(os.path.join(ROOT, "README.md")).read().split())
+    text = " ".join(open(os.path.join(ROOT, "docs", "reference.md")).read().split())  # what a checkpoint holds
     sizes = re.search(r"so (\d.*?) at 1M steps", text).group(1).split(", ")
     tasks = {"Hopper": [("Hopper-v4", {})], "HalfCheetah and Walker2d": [("HalfCheetah-v4", {}), ("Walker2d-v4", {})],
              "Ant (111-d)": [("Ant-v4", {"use_contact_forces": True})], "Humanoid": [("Humanoid-v4", {})]}
