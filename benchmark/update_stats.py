@@ -77,6 +77,12 @@ def main(args: Args) -> list:
                 with open(os.path.join(root, name)) as f:
                     meta = json.load(f)
                 break
+        if "steps" in meta and "run.json" in files:  # a harness run still under way: its means would mislead
+            with open(os.path.join(root, "evaluations.csv")) as f:
+                rows_text = f.read().strip().splitlines()
+            if len(rows_text) < 2 or int(rows_text[-1].split(",")[0]) < int(meta["steps"]):
+                print(f"{root}: left out, unfinished", file=sys.stderr)
+                continue
         row = {"run": os.path.relpath(root, args.results_dir), "label": meta.get("label", "")}
         if args.window:
             curve = pd.read_csv(os.path.join(root, "evaluations.csv"))

@@ -102,4 +102,9 @@ def test_the_report_leaves_out_an_unfinished_harness_run(tmp_path):
                                                       "role": "raw", "seed": seed, "steps": 600}))
     runs, problems = report.load_runs(str(tmp_path))
     assert [r.seed for r in runs] == [1]
+    for seed in (1, 2):  # update_stats.py too, from the runs' summaries
+        (tmp_path / "Hopper-v4" / "ppo" / f"seed{seed}" / "run_summary.json").write_text(json.dumps(
+            {"scalars": {"losses/approx_kl": {"mean": 0.01, "first_half": 0.01, "second_half": 0.01}}}))
+    stats = update_stats.main(update_stats.Args(str(tmp_path), out=str(tmp_path / "stats.csv")))
+    assert [row["run"] for row in stats] == ["Hopper-v4/ppo/seed1"]
     assert len(problems) == 1 and "seed2: left out, unfinished (evaluated up to step 400 of 600)" in problems[0]
