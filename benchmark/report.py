@@ -185,6 +185,15 @@ def t_interval(values, level: float = 0.95) -> tuple:
     return float(values.mean() - half), float(values.mean() + half)
 
 
+def last_step(run_dir: str):
+    """The step of a run's last evaluation (evaluations.csv's last row); None without a readable one."""
+    try:
+        with open(os.path.join(run_dir, "evaluations.csv")) as f:
+            return int(f.read().strip().splitlines()[-1].split(",")[0])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def actual_score(curve: pd.DataFrame, window: int) -> float:
     """Mean step score over the run's last `window` steps (its whole run, if shorter)."""
     last = curve["global_step"].iloc[-1]

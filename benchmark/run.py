@@ -181,21 +181,15 @@ def same_run(command: list, other: list) -> bool:
 def status(run: dict) -> str:
     """finished (its evaluations reached the target and it ended: model.pt or run_summary.json), changed (it
     finished, for a command that the suite no longer gives: it runs again), resumable (a checkpoint), or new."""
-    csv_path = os.path.join(run["run_dir"], "evaluations.csv")
-    try:
-        with open(csv_path) as f:
-            last = f.read().strip().splitlines()[-1].split(",")[0]
-        # The last row comes before model.pt: a run killed between them has not finished. model.pt is not stored in
-        # git, run_summary.json is (the harness writes it once the run exits cleanly).
-        ended = any(os.path.exists(os.path.join(run["run_dir"], f)) for f in ("model.pt", "run_summary.json"))
-        if int(last) >= run["steps"] and ended:
-            try:  # run.json says what made the evaluations (the harness writes it as the run starts)
-                made_by = report.read_json(os.path.join(run["run_dir"], "run.json"))["command"]
-            except (OSError, ValueError, KeyError, TypeError):
-                return "finished"  # a run made before run.json, or by hand: its evaluations are what we have
-            return "finished" if same_run(made_by, run["command"]) else "changed"
-    except (OSError, IndexError, ValueError):
-        pass
+    # The last row comes before model.pt: a run killed between them has not finished. model.pt is not stored in
+    # git, run_summary.json is (the harness writes it once the run exits cleanly).
+    ended = any(os.path.exists(os.path.join(run["run_dir"], f)) for f in ("model.pt", "run_summary.json"))
+    if (report.last_step(run["run_dir"]) or 0) >= run["steps"] and ended:
+        try:  # run.json says what made the evaluations (the harness writes it as the run starts)
+            made_by = report.read_json(os.path.join(run["run_dir"], "run.json"))["command"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return "finished"  # a run made before run.json, or by hand: its evaluations are what we have
+        return "finished" if same_run(made_by, run["command"]) else "changed"
     return "resumable" if os.path.exists(os.path.join(run["run_dir"], "checkpoint.pt")) else "new"
 
 

@@ -50,11 +50,10 @@ def finished_steps(run_dir: str) -> tuple:
     """(the last evaluated step, the target steps) of a harness run; (None, None) if it is not one."""
     try:
         steps = int(report.read_json(os.path.join(run_dir, "run.json"))["steps"])
-        with open(os.path.join(run_dir, "evaluations.csv")) as f:
-            last = int(f.read().strip().splitlines()[-1].split(",")[0])
-        return last, steps
-    except (OSError, ValueError, KeyError, TypeError, IndexError):
+    except (OSError, ValueError, KeyError, TypeError):
         return None, None
+    last = report.last_step(run_dir)
+    return (None, None) if last is None else (last, steps)
 
 
 def main(args: Args) -> int:

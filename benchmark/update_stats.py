@@ -17,6 +17,9 @@ from typing import Annotated
 import pandas as pd
 import tyro
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import report  # noqa: E402
+
 
 @dataclass
 class Args:
@@ -77,20 +80,15 @@ def main(args: Args) -> list:
                 with open(os.path.join(root, name)) as f:
                     meta = json.load(f)
                 break
-        if "steps" in meta and "run.json" in files:  # a harness run still under way: its means would mislead
-            with open(os.path.join(root, "evaluations.csv")) as f:
-                rows_text = f.read().strip().splitlines()
-            if len(rows_text) < 2 or int(rows_text[-1].split(",")[0]) < int(meta["steps"]):
-                print(f"{root}: left out, unfinished", file=sys.stderr)
-                continue
+        if "steps" in meta and "run.json" in files and (report.last_step(root) or 0) < int(meta["steps"]):
+            print(f"{root}: left out, unfinished", file=sys.stderr)  # a harness run under way: its means mislead
+            continue
         row = {"run": os.path.relpath(root, args.results_dir), "label": meta.get("label", "")}
         if args.window:
             curve = pd.read_csv(os.path.join(root, "evaluations.csv"))
             if curve.empty:  # a run that has not evaluated yet
                 continue
-            last = curve["global_step"].iloc[-1]
-            row["score"] = float(curve.loc[curve["global_step"] > last - args.window, "return_mean"].mean())
-            row["last_step"] = int(last)
+            row["score"], row["last_step"] = report.actual_score(curve, args.window), int(curve["global_step"].iloc[-1])
         for tag in args.tags:
             if isinstance(stats.get(tag), dict):
                 short = tag.split("/")[-1]
