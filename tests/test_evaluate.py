@@ -233,6 +233,7 @@ def test_a_training_run_without_video_says_so_and_trains_on(tmp_path, monkeypatc
     assert not (out / "videos").exists()
 
 
+@pytest.mark.slow
 def test_a_killed_run_is_scored_from_its_last_checkpoint_and_says_so(tmp_path):
     killed, finished = tmp_path / "killed", tmp_path / "finished"
     flags = [*TINY_ARGS["ppo_ofe.py"], "--checkpoint-frequency", "100"]
@@ -262,6 +263,7 @@ def test_a_video_dir_under_a_file_is_refused_before_any_episode(tmp_path):
                         "(see --video-dir)"
 
 
+@pytest.mark.slow
 def test_one_episode_is_one_episode_and_the_video_is_named(tmp_path):
     import imageio_ffmpeg  # noqa: F401  (the [video] extra is part of [dev]: a missing one fails, not skips)
     if ru.video_backend():
@@ -293,6 +295,7 @@ def command_blocks(page):
     return blocks
 
 
+@pytest.mark.slow
 def test_the_docs_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
     """Its commands, word for word, from a folder that holds no results (the scripts read from the clone).
     The example lives on docs/reference.md (its evaluate/film section), which the README links."""

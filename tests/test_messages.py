@@ -9,6 +9,7 @@ import pytest
 from conftest import ROOT, TINY_ARGS, run_script
 
 
+@pytest.mark.slow
 def test_resume_says_from_which_step(tmp_path):
     run_dir = tmp_path / "run"
     flags = [*TINY_ARGS["ppo_ofe.py"], "--checkpoint-frequency", "100"]

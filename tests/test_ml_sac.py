@@ -19,6 +19,7 @@ def test_sizes(spec, dim_z_o):
     assert net.hidden.out_features == 100 and net.next_z_o.out_features == dim_z_o
 
 
+@pytest.mark.slow
 def test_model_loss_falls_on_real_transitions(random_transitions):
     torch.manual_seed(0)
     obs, act, next_obs = random_transitions

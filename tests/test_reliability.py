@@ -174,7 +174,9 @@ def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
         main(script, *RUNS[script], "--output-dir", out, "--resume")
 
 
-@scripts
+# the fast loop checks an off-policy script and PPO; every script guards through run_utils.py's loss logger
+@pytest.mark.parametrize("script", [s if s in ("sac_ofe.py", "ppo_ofe.py") else pytest.param(s, marks=pytest.mark.slow)
+                                    for s in sorted(RUNS)])
 def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script):
     """Checkpoints every 50 steps: the off-policy scripts write some in the random phase, before the huge learning rate
     can do harm; PPO's first would come at the end of its first rollout, which already fails."""
@@ -246,6 +248,7 @@ def test_track_without_wandb_leaves_nothing_that_blocks_the_same_command(tmp_pat
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatch):
     import tyro
 

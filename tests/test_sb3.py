@@ -104,6 +104,7 @@ def test_the_prediction_target_drops_the_contact_forces_as_the_scripts_do():
 
 
 
+@pytest.mark.slow
 def test_a_subprocvecenv_of_tasks_without_an_observation_structure():
     # v4 MuJoCo tasks and Pendulum have no observation_structure: a get_attr of it killed the worker (an EOFError)
     for env_id, kwargs, expected in [("Pendulum-v1", {}, 3), ("Ant-v4", {"use_contact_forces": True}, 27),
@@ -174,7 +175,7 @@ def test_the_pretraining_summary_counts_the_transitions_of_every_env(capsys):
     assert f"{TINY['ofe_pretrain_steps']} updates on 100 transitions" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("name", CLASSES)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "OFETD3" else n for n in CLASSES])
 def test_ofe_lr_takes_an_sb3_schedule(name, tmp_path):
     schedule = lambda progress_remaining: 1e-4 + 1e-3 * progress_remaining
     model = make(name, gym.make("Hopper-v4"), learning_rate=schedule, ofe_lr=schedule, **TINY)

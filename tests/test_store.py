@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pandas as pd
+import pytest
 from conftest import ROOT, read_json
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
@@ -43,6 +44,7 @@ def test_git_keeps_the_small_files_of_a_run_and_nothing_else():
     assert proc.stdout.split() == suite_files
 
 
+@pytest.mark.slow
 def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     flags = ("--suite", "smoke", "--methods", "ppo", "--seeds", 1)
     done = tmp_path / "ran"

@@ -23,6 +23,7 @@ def leftovers(run_dir):
     return [name for name in os.listdir(run_dir) if ".tmp" in name]
 
 
+@pytest.mark.slow
 def test_track_logs_a_run_and_its_resume_to_one_wandb_run(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
