@@ -473,9 +473,6 @@ def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
     elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
         if not args["overwrite"]:
             fail(f"{run_dir} holds another run's results: pass --resume to continue it or --overwrite to replace it")
-        for name in os.listdir(run_dir):
-            if name in RESULT_FILES or name.startswith("events.out.tfevents") or name == "wandb_id.txt":
-                os.remove(os.path.join(run_dir, name))
     try:
         os.makedirs(run_dir, exist_ok=True)
         with open(os.path.join(run_dir, ".write-test"), "w"):
@@ -548,6 +545,11 @@ class Run:
         resumed = self.args["resume"]
         if self.args["track"]:  # first: a wandb that fails to start leaves no result file to block the rerun
             self.start_wandb(resumed)
+        if self.args["overwrite"]:  # only now, after every refusal and wandb's start: a failed start loses nothing
+            for name in os.listdir(self.dir):
+                old_id = name == "wandb_id.txt" and not self.args["track"]  # --track has just written the new one
+                if name in RESULT_FILES or name.startswith("events.out.tfevents") or old_id:
+                    os.remove(os.path.join(self.dir, name))
         if config is not None:
             text = json.dumps({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
                                "versions": versions()}, indent=2)

@@ -61,3 +61,19 @@ def test_a_writer_that_fails_leaves_no_temporary_file(tmp_path):
     with pytest.raises(RuntimeError, match="the writer fails"):
         ru.atomic_write(str(tmp_path / "wandb_id.txt"), write)
     assert os.listdir(tmp_path) == []
+
+
+def test_overwrite_with_a_wandb_that_fails_to_start_keeps_the_old_results(tmp_path, monkeypatch):
+    run_dir = tmp_path / "run"
+    run_script(SCRIPT, "--output-dir", run_dir, *TINY_ARGS[SCRIPT])
+    (run_dir / "wandb_id.txt").write_text("0123abcd")  # an old tracked run's id
+    before = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
+    monkeypatch.setenv("WANDB_MODE", "no-such-mode")
+    proc = run_script(SCRIPT, "--output-dir", run_dir, *TINY_ARGS[SCRIPT], "--overwrite", "--track", check=False)
+    assert proc.returncode == 1 and "wandb did not start" in proc.stderr
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()} == before  # nothing lost
+    monkeypatch.delenv("WANDB_MODE")
+    run_script(SCRIPT, "--output-dir", run_dir, *TINY_ARGS[SCRIPT], "--overwrite")  # replaced, old id gone with it
+    after = {p.name for p in run_dir.iterdir() if p.is_file()}
+    assert "wandb_id.txt" not in after and {"config.json", "evaluations.csv", "model.pt"} <= after
+    assert len([n for n in after if n.startswith("events.out.tfevents")]) == 1
