@@ -329,7 +329,8 @@ def check_args(args: Args) -> dict:
     """Refuse contradictory or impossible settings before anything is built; returns the env kwargs."""
     positive = ("total_timesteps", "learning_starts", "batch_size", "ml_batch_size", "ml_hidden", "buffer_size",
                 "eval_frequency", "eval_episodes", "log_frequency", "hidden_dim")
-    return ru.check_flags(asdict(args), positive, ("ml_pretrain_steps",), "learning_starts")
+    return ru.check_flags(asdict(args), positive, ("ml_pretrain_steps",), "learning_starts",
+                          ("ml_pretrain_steps", "ml_batch_size"))
 
 
 @ru.one_line_errors

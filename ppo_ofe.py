@@ -562,7 +562,8 @@ def check_args(args: Args) -> dict:
     if args.ofe_pretrain_normalized and not learns_aux:
         ru.fail("--ofe-pretrain-normalized changes the OFENet's pre-training, and this run has none")
     random_phase = "learning_starts" if not (args.no_ofe or args.same_params or args.no_aux) else None
-    env_kwargs = ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps", "learning_starts"), random_phase)
+    env_kwargs = ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps", "learning_starts"), random_phase,
+                                ("ofe_pretrain_steps", "ofe_pretrain_batch_size"))
     if args.minibatch_size > args.horizon * args.num_envs:
         ru.fail(f"--minibatch-size ({args.minibatch_size}) must not exceed a rollout, --horizon x --num-envs "
                 f"({args.horizon} x {args.num_envs} = {args.horizon * args.num_envs})")

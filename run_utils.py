@@ -56,9 +56,11 @@ RATES = {"gamma": ("[0, 1]", lambda x: 0 <= x <= 1), "tau": ("(0, 1]", lambda x:
          "gae_lambda": ("[0, 1]", lambda x: 0 <= x <= 1), "clip_coef": ("(0, 1)", lambda x: 0 < x < 1)}
 
 
-def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_phase: str | None = None) -> dict:
+def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_phase: str | None = None,
+                pretrain: tuple | None = None) -> dict:
     """The refusals every script shares, before anything is built; returns the env kwargs. `random_phase` names the
-    flag of the random-action steps when the run has such a phase."""
+    flag of the random-action steps when the run has such a phase, `pretrain` the flags of the pre-training's updates
+    and minibatch (steps, batch) on them."""
     try:
         env_kwargs = json.loads(args["env_kwargs"])
     except json.JSONDecodeError as e:
@@ -93,6 +95,13 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
         if buffer in args and batch in args and args[buffer] < args[batch]:
             fail(f"{flag(buffer)} ({args[buffer]}) must hold at least a minibatch ({flag(batch)} {args[batch]}): "
                  "each minibatch would repeat the few transitions it keeps")
+    # BatchNorm's batch statistics over a minibatch drawn from fewer transitions than it holds are those of a few
+    # repeated rows: the running variance it keeps would shrink toward 0 over the pre-training
+    steps, batch = pretrain or (None, None)
+    if random_phase and steps and learns_aux and args[steps] and args[random_phase] < args[batch]:
+        fail(f"{flag(random_phase)} ({args[random_phase]}) must be at least a pre-training minibatch "
+             f"({flag(batch)} {args[batch]}): pre-training would fill its minibatches with a few transitions, "
+             f"repeated; raise {flag(random_phase)}, lower {flag(batch)} or pass {flag(steps)} 0")
     if random_phase and args[random_phase] >= args["total_timesteps"]:
         fail(f"{flag(random_phase)} ({args[random_phase]}) must be below --total-timesteps "
              f"({args['total_timesteps']}): the run would act at random and train nothing")

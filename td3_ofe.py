@@ -439,7 +439,8 @@ def check_args(args: Args) -> dict:
         ru.fail(f"--hidden-dims must be positive, not {args.hidden_dims}")
     positive = ("ofe_layers", "ofe_units", "total_timesteps", "learning_starts", "batch_size", "ofe_batch_size",
                 "buffer_size", "eval_frequency", "eval_episodes", "log_frequency", "policy_delay")
-    return ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps",), "learning_starts")
+    return ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps",), "learning_starts",
+                          ("ofe_pretrain_steps", "ofe_batch_size"))
 
 
 @ru.one_line_errors

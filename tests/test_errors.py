@@ -58,6 +58,8 @@ def test_the_command_line_shows_the_line_and_exits_non_zero(tmp_path, script):
 MORE_BAD = {
     "negative seed": (["--seed", "-1"], "--seed must not be negative"),
     "random phase as long as the run": (["--learning-starts", "300"], "must be below --total-timesteps"),
+    "random phase below a pre-training minibatch": (["--learning-starts", "40"],
+                                                    "--learning-starts (40) must be at least a pre-training minibatch"),
     "negative threads": (["--threads", "-1"], "--threads must not be negative, not -1"),
     "discount above 1": (["--gamma", "2.5"], "--gamma must lie in [0, 1], not 2.5"),
     "discount not a number": (["--gamma", "nan"], "--gamma must lie in [0, 1], not nan"),
@@ -90,6 +92,8 @@ SCRIPT_BAD = {
                    (["--buffer-size", "32", "--batch-size", "16"],
                     "--buffer-size (32) must hold at least a minibatch (--ofe-batch-size 64)")],
     "ml_sac.py": [(["--gamma", "-0.1"], "--gamma must lie in [0, 1], not -0.1"),
+                  (["--learning-starts", "40"],
+                   "--learning-starts (40) must be at least a pre-training minibatch (--ml-batch-size 64)"),
                   (["--buffer-size", "10"], "--buffer-size (10) must hold at least a minibatch (--batch-size 64)")],
     "ppo_ofe.py": [(["--gae-lambda", "1.2"], "--gae-lambda must lie in [0, 1], not 1.2"),
                    (["--clip-coef", "1.0"], "--clip-coef must lie in (0, 1), not 1.0"),
@@ -115,6 +119,14 @@ def test_a_raw_run_takes_a_replay_smaller_than_the_ofenets_minibatch(tmp_path):
     """The OFENet's minibatch size means nothing without an OFENet: only the agent's is compared."""
     m, args = parse("sac_ofe.py", ["--no-ofe", "--buffer-size", "100", "--ofe-batch-size", "256"], tmp_path)
     assert m.check_args(args) == {}
+
+
+@pytest.mark.parametrize("script,flags", [("sac_ofe.py", ["--ofe-pretrain-steps", "0"]), ("sac_ofe.py", ["--no-ofe"]),
+                                          ("td3_ofe.py", ["--no-aux"]), ("ppo_ofe.py", ["--ofe-pretrain-steps", "0"]),
+                                          ("ppo_ofe.py", ["--no-ofe"]), ("ml_sac.py", ["--ml-pretrain-steps", "0"])])
+def test_a_short_random_phase_is_taken_where_nothing_pre_trains_on_it(tmp_path, script, flags):
+    m, args = parse(script, ["--learning-starts", "40", *flags], tmp_path)
+    assert isinstance(m.check_args(args), dict)
 
 
 MUJOCO_GL_ERROR = ("error: MUJOCO_GL='bogus' is not a MuJoCo rendering backend: set it to egl or osmesa (headless), "

@@ -302,7 +302,8 @@ def test_ppo_resumes_a_task_whose_state_cannot_be_saved_and_says_so(tmp_path):
     """Pendulum is no MuJoCo task: its episodes (200 steps) under way at the checkpoint (step 100) start again."""
     out = tmp_path / "run"
     flags = ["--env-id", "Pendulum-v1", "--learning-starts", "50", "--ofe-pretrain-steps", "10", "--horizon", "50",
-             "--minibatch-size", "25", "--update-epochs", "1", "--ofe-batch-size", "32", "--eval-frequency", "100",
+             "--minibatch-size", "25", "--update-epochs", "1", "--ofe-batch-size", "32",
+             "--ofe-pretrain-batch-size", "32", "--eval-frequency", "100",
              "--eval-episodes", "1", "--checkpoint-frequency", "100", "--threads", "1", "--output-dir", out]
     run_script("ppo_ofe.py", *flags, "--total-timesteps", "150")
     assert checkpoint_step(out) == 100
