@@ -37,6 +37,11 @@ METHODS = {
                               ("--actor-input", "obs", "--critic-input", "obs"), "PPO"),
     "ppo-ofe-actor-obs": Method("PPO (OFE) actor obs, critic z_o", "ppo_ofe.py", ("--actor-input", "obs"), "PPO"),
     "ppo-ofe-critic-obs": Method("PPO (OFE) actor z_o, critic obs", "ppo_ofe.py", ("--critic-input", "obs"), "PPO"),
+    # item 6: a critic on z_o fits its own rollout more closely (explained variance after the epochs 0.72-0.76,
+    # 0.65-0.68 on the next rollout) than on o, and it alone cost Hopper seed 1 most of the control's score: do
+    # fewer passes of the value loss, a looser fit to each rollout, help it?
+    "ppo-ofe-actor-obs-ve3": Method("PPO (OFE) actor obs, critic z_o, 3 value epochs", "ppo_ofe.py",
+                                    ("--actor-input", "obs", "--value-epochs", "3"), "PPO"),
     # capacity (with its raw control), the features' width, their drift, pre-training on the agent's scale,
     "ppo-ofe-h256": Method("PPO (OFE) hidden 256", "ppo_ofe.py", ("--hidden-dim", "256"), "PPO"),
     "ppo-h256": Method("PPO hidden 256", "ppo_ofe.py", ("--no-ofe", "--hidden-dim", "256"), "PPO", ofe_depth=False),
@@ -111,7 +116,8 @@ SUITES = {
                       ("Hopper-v4", "Walker2d-v4"),
                       ("ppo-ofe", "ppo", "ppo-ofe-obs-obs", "ppo-ofe-actor-obs", "ppo-ofe-critic-obs", "ppo-ofe-noterm",
                        "ppo-noterm", "ppo-ofe-h256", "ppo-h256", "ppo-ofe-u24", "ppo-ofe-u60", "ppo-ofe-u120",
-                       "ppo-ofe-aux256", "ppo-ofe-ofelr3e-5", "ppo-ofe-pretrain-norm"), 2, 150_000, window=50_000),
+                       "ppo-ofe-aux256", "ppo-ofe-ofelr3e-5", "ppo-ofe-pretrain-norm", "ppo-ofe-actor-obs-ve3"), 2,
+                      150_000, window=50_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,
