@@ -221,7 +221,7 @@ def test_the_harness_page_lists_every_suite():
     """docs/harness.md's table of suites has one row per suite of benchmark/suites.py, and no other."""
     suites = load_suites()
     text = open(os.path.join(ROOT, "docs", "harness.md")).read()
-    rows = re.findall(r"^\| `([a-z-]+)` \|", text.split("| suite | runs |")[1].split("\n\n")[0], flags=re.M)
+    rows = re.findall(r"^\| `([a-z0-9-]+)` \|", text.split("| suite | runs |")[1].split("\n\n")[0], flags=re.M)
     assert sorted(rows) == sorted(suites.SUITES), f"docs/harness.md lists {rows}, suites.py has {list(suites.SUITES)}"
 
 
