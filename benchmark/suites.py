@@ -137,10 +137,11 @@ SUITES = {
 
 # Env steps per second of one run with one torch thread, two runs side by side on this project's 2-core Xeon, over
 # whole runs (random phase and pre-training included), for --dry-run's estimate of CPU-hours: SAC from the `short`
-# suite's seed 1 (8 runs: 21-27 SPS with an OFENet, 62-94 without; docs/results-short.md), PPO from `ppo-arms`
-# (120-260 and 620-1420 SPS), the others from docs/learning-checks.md; rounded.
-EST_SPS = {"sac_ofe.py": 25, "td3_ofe.py": 27, "ppo_ofe.py": 200, "ml_sac.py": 60}
-EST_SPS_RAW = {"sac_ofe.py": 80, "td3_ofe.py": 70, "ppo_ofe.py": 1000}
+# suite's 14 finished runs (50k steps over their mean seconds: 27 SPS with an OFENet, 92 without; a run took 20%
+# less to 48% more than the mean, with the load beside it; docs/results-short.md), PPO from `ppo-arms` (120-260
+# and 620-1420 SPS), the others from docs/learning-checks.md; rounded.
+EST_SPS = {"sac_ofe.py": 27, "td3_ofe.py": 27, "ppo_ofe.py": 200, "ml_sac.py": 60}
+EST_SPS_RAW = {"sac_ofe.py": 90, "td3_ofe.py": 70, "ppo_ofe.py": 1000}
 
 
 def estimated_sps(method: Method) -> float:
