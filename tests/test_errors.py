@@ -133,7 +133,7 @@ MUJOCO_GL_ERROR = ("error: MUJOCO_GL='bogus' is not a MuJoCo rendering backend: 
                    "glfw (with a display), or unset it")
 
 
-@pytest.mark.parametrize("script", ["sac_ofe.py", "ppo_ofe.py"])
+@pytest.mark.parametrize("script", ["sac_ofe.py", pytest.param("ppo_ofe.py", marks=pytest.mark.slow)])
 def test_an_unknown_mujoco_gl_is_named_in_one_line(tmp_path, monkeypatch, script):
     monkeypatch.setenv("MUJOCO_GL", "bogus")  # MuJoCo reads it once, at import: a fresh process each
     proc = run_script(script, "--output-dir", tmp_path / "run", *TINY_ARGS[script], check=False)

@@ -45,7 +45,7 @@ def runs(tmp_path_factory):
     return Runs(tmp_path_factory)
 
 
-FAST = [("sac_ofe.py", ()), ("ppo_ofe.py", ())]  # what -m "not slow" checks: an off-policy run and PPO
+FAST = [("sac_ofe.py", ())]  # what -m "not slow" checks: an off-policy run (PPO's in the whole suite)
 
 
 @pytest.mark.parametrize("variant", [v if v in FAST else pytest.param(v, marks=pytest.mark.slow) for v in VARIANTS],

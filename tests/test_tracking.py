@@ -40,6 +40,7 @@ def test_track_logs_a_run_and_its_resume_to_one_wandb_run(tmp_path, monkeypatch)
     assert offline_run_ids(run_dir) == [run_id] and not leftovers(run_dir)
 
 
+@pytest.mark.slow
 def test_a_wandb_that_fails_to_start_leaves_nothing_that_blocks_a_rerun(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "no-such-mode")  # wandb.init refuses it: as a missing login would, at start
     run_dir = tmp_path / "run"
@@ -63,6 +64,7 @@ def test_a_writer_that_fails_leaves_no_temporary_file(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_overwrite_with_a_wandb_that_fails_to_start_keeps_the_old_results(tmp_path, monkeypatch):
     run_dir = tmp_path / "run"
     run_script(SCRIPT, "--output-dir", run_dir, *TINY_ARGS[SCRIPT])
