@@ -58,7 +58,8 @@ class Args:
     horizon: int = 2048
     """PPO's rollout length for its timings"""
     quick: bool = False
-    """200 steps, one repeat, one thread, eager only: checks that every config runs (CI)"""
+    """256 steps (a random phase of one pre-training minibatch), one repeat, one thread, eager only: checks that
+    every config runs (CI)"""
     output: str = "benchmark/results/throughput"
     """folder of throughput.json and throughput.csv"""
 
@@ -169,7 +170,7 @@ def table(results: dict, reference: str | None) -> str:
 
 def main(args: Args) -> int:
     if args.quick:
-        args.steps, args.repeats, args.compile, args.horizon, args.threads = 200, 1, False, 200, 1
+        args.steps, args.repeats, args.compile, args.horizon, args.threads = 256, 1, False, 200, 1
         args.scaling = False
     if args.threads < 1:  # each run's OMP_NUM_THREADS and --threads: a count, not a default
         raise SystemExit(f"throughput.py: error: --threads must be positive, not {args.threads}")

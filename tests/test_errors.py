@@ -123,7 +123,8 @@ def test_a_raw_run_takes_a_replay_smaller_than_the_ofenets_minibatch(tmp_path):
 
 @pytest.mark.parametrize("script,flags", [("sac_ofe.py", ["--ofe-pretrain-steps", "0"]), ("sac_ofe.py", ["--no-ofe"]),
                                           ("td3_ofe.py", ["--no-aux"]), ("ppo_ofe.py", ["--ofe-pretrain-steps", "0"]),
-                                          ("ppo_ofe.py", ["--no-ofe"]), ("ml_sac.py", ["--ml-pretrain-steps", "0"])])
+                                          ("ppo_ofe.py", ["--no-ofe"]), ("ml_sac.py", ["--ml-pretrain-steps", "0"]),
+                                          ("ppo_ofe.py", ["--learning-starts", "0"])])  # PPO: no random phase
 def test_a_short_random_phase_is_taken_where_nothing_pre_trains_on_it(tmp_path, script, flags):
     m, args = parse(script, ["--learning-starts", "40", *flags], tmp_path)
     assert isinstance(m.check_args(args), dict)
