@@ -96,12 +96,14 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
             fail(f"{flag(buffer)} ({args[buffer]}) must hold at least a minibatch ({flag(batch)} {args[batch]}): "
                  "each minibatch would repeat the few transitions it keeps")
     # BatchNorm's batch statistics over a minibatch drawn from fewer transitions than it holds are those of a few
-    # repeated rows: the running variance it keeps would shrink toward 0 over the pre-training (no random phase: none)
-    steps, batch = pretrain or (None, None)
-    if random_phase and steps and learns_aux and args[steps] and 0 < args[random_phase] < args[batch]:
-        fail(f"{flag(random_phase)} ({args[random_phase]}) must be at least a pre-training minibatch "
-             f"({flag(batch)} {args[batch]}): pre-training would fill its minibatches with a few transitions, "
-             f"repeated; raise {flag(random_phase)}, lower {flag(batch)} or pass {flag(steps)} 0")
+    # repeated rows: the running variance it keeps would shrink toward 0 over the pre-training. PPO's
+    # --learning-starts 0 has no random phase and so pre-trains nothing.
+    if pretrain and random_phase and learns_aux:
+        steps, batch = pretrain
+        if args[steps] and 0 < args[random_phase] < args[batch]:
+            fail(f"{flag(random_phase)} ({args[random_phase]}) must be at least a pre-training minibatch "
+                 f"({flag(batch)} {args[batch]}): pre-training would fill its minibatches with a few transitions, "
+                 f"repeated; raise {flag(random_phase)}, lower {flag(batch)} or pass {flag(steps)} 0")
     if random_phase and args[random_phase] >= args["total_timesteps"]:
         fail(f"{flag(random_phase)} ({args[random_phase]}) must be below --total-timesteps "
              f"({args['total_timesteps']}): the run would act at random and train nothing")

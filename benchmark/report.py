@@ -76,8 +76,10 @@ def load_runs(results_dir: str) -> tuple:
     for root, dirs, files in os.walk(results_dir):
         dirs.sort()
         if "evaluations.csv" not in files:
-            if "config.json" in files or "run.json" in files:
+            if "config.json" in files:  # written by the script as it starts
                 problems.append(f"{root}: no evaluations.csv (the run has not evaluated yet, or it was deleted)")
+            elif "run.json" in files:  # written by the harness as it plans the run
+                problems.append(f"{root}: not started (planned by the harness: run.json only)")
             continue
         try:
             meta = read_json(os.path.join(root, "run.json")) if "run.json" in files else None

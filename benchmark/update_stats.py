@@ -80,7 +80,7 @@ def main(args: Args) -> list:
                 with open(os.path.join(root, name)) as f:
                     meta = json.load(f)
                 break
-        if "steps" in meta and "run.json" in files and (report.last_step(root) or 0) < int(meta["steps"]):
+        if "steps" in meta and (report.last_step(root) or 0) < int(meta["steps"]):  # only run.json has "steps"
             print(f"{root}: left out, unfinished", file=sys.stderr)  # a harness run under way: its means mislead
             continue
         row = {"run": os.path.relpath(root, args.results_dir), "label": meta.get("label", "")}

@@ -73,12 +73,15 @@ def test_report_skips_corrupt_and_missing_results_and_reads_runs_made_by_hand(tm
     (tmp_path / "corrupt" / "evaluations.csv").write_text("global_step,return_mean\n10,oops\n")
     (tmp_path / "missing").mkdir()
     (tmp_path / "missing" / "config.json").write_text("{}")
+    (tmp_path / "planned").mkdir()  # the harness's plan of a run not yet started
+    (tmp_path / "planned" / "run.json").write_text(json.dumps({"env_id": "Walker2d-v4", "seed": 2}))
     write_config(tmp_path / "by_hand", "ppo_ofe.py", [3.0, 4.0], env_id="Hopper-v5", seed=3, no_ofe=True,
                  horizon=2048)
     out = report.report(str(tmp_path), window=100_000)
     assert out["runs"] == 2
     assert any("corrupt" in p and "skipped" in p for p in out["problems"])
     assert any("missing" in p and "no evaluations.csv" in p for p in out["problems"])
+    assert any("planned" in p and "not started" in p for p in out["problems"])
     methods = dict(zip(out["summary"]["method"], out["summary"]["env_id"]))
     assert methods == {"TD3 (OFE)": "Walker2d-v4", "PPO": "Hopper-v5"}
     text = (tmp_path / "report.md").read_text()
