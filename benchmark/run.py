@@ -272,10 +272,22 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         results = launch.run_local(todo, workers, progress)
 
     failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail) in results.items() if code != 0}
-    atomic_json(os.path.join(results_folder(args), "summary.json"), {
+    path = os.path.join(results_folder(args), "summary.json")
+    # A suite is often run in parts (--methods, --seeds, a restart): the earlier invocations' failures and durations
+    # stay, each run's entry replaced by its latest try (a failure run again with success leaves the list).
+    earlier = {}
+    try:
+        with open(path) as f:
+            earlier = json.load(f)
+    except (OSError, ValueError):  # none yet, or unreadable: start afresh
+        pass
+    earlier_failures = earlier.get("failures", {}) if isinstance(earlier.get("failures"), dict) else {}
+    earlier_durations = earlier.get("durations_s", {}) if isinstance(earlier.get("durations_s"), dict) else {}
+    all_failures = {k: v for k, v in earlier_failures.items() if k not in results} | failures
+    atomic_json(path, {
         "suite": args.suite, "args": asdict(args), "runs": len(runs), "ran": len(todo), "failed": len(failures),
-        "seconds": round(time.time() - t0, 1), "failures": failures,
-        "durations_s": {key: round(seconds, 1) for key, (_, seconds, _) in results.items()}})
+        "seconds": round(time.time() - t0, 1), "failures": failures, "failures_so_far": all_failures,
+        "durations_s": earlier_durations | {key: round(seconds, 1) for key, (_, seconds, _) in results.items()}})
     return failures
 
 

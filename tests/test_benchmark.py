@@ -114,6 +114,11 @@ def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     assert len(read_csv(results / "Hopper-v4" / "sac" / "seed1" / "evaluations.csv")) == 3
     failures = read_json(results / "summary.json")["failures"]
     assert list(failures) == ["CartPole-v1/sac/seed1"] and "Box" in failures["CartPole-v1/sac/seed1"]["log_tail"]
+    # a later invocation that runs something else keeps the failure on record beside its own (empty) list
+    harness("--suite", "smoke", "--methods", "sac", "--seeds", 2, "--envs", "Hopper-v4", "--results-dir", results)
+    summary = read_json(results / "summary.json")
+    assert summary["failures"] == {} and list(summary["failures_so_far"]) == ["CartPole-v1/sac/seed1"]
+    assert set(summary["durations_s"]) == {"Hopper-v4/sac/seed1", "CartPole-v1/sac/seed1", "Hopper-v4/sac/seed2"}
 
 
 def planned(stdout):
