@@ -466,8 +466,17 @@ class Agent:
                             "approx_kl": approx_kl, "clipfrac": clipfrac})
         with torch.no_grad():  # the critic's fit to the returns it has just been trained on
             fitted = explained_variance(self.critic(x_critic_all).squeeze(-1), rollout["ret"])
+            # How far the whole update (OFENet and actor) moved the policy from the one that collected the rollout,
+            # on the steps before a fall and on the others: where the features could make the actor change most.
+            ratio = (self.actor.log_prob(x_actor_all, rollout["act"])[0] - rollout["logp"]).exp()
+            kl = (ratio - 1) - ratio.log()
         if fitted is not None:
             losses.add({"value_ev_fitted": fitted})
+        near = rollout.get("near", torch.zeros_like(kl, dtype=torch.bool))
+        if near.any():
+            losses.add({"policy_kl_before_term": kl[near].mean()})
+        if not near.all():
+            losses.add({"policy_kl_other": kl[~near].mean()})
         return {k: v / losses.counts[k] for k, v in losses.sums.items()}
 
     def modules(self):
@@ -515,13 +524,19 @@ def explained_variance(val, ret):
     return None if var.item() == 0 else 1 - (ret - val).var() / var
 
 
+def before_termination(term, before: int = 20):
+    """The mask of the `before` steps that end in a termination (a fall), shapes (T, num_envs)."""
+    near = torch.zeros_like(term)
+    for t, i in term.nonzero().tolist():
+        near[max(t - before + 1, 0): t + 1, i] = True
+    return near
+
+
 def value_fit(val, ret, term, before: int = 20) -> dict:
     """How well the critic that collected a rollout predicts its returns (shapes (T, num_envs)); it has not trained
     on this rollout yet. Its explained variance, and its mean absolute error on the `before` steps that end in a
     termination (a fall) and on the others."""
-    err, near = (val - ret).abs(), torch.zeros_like(term)
-    for t, i in term.nonzero().tolist():
-        near[max(t - before + 1, 0): t + 1, i] = True
+    err, near = (val - ret).abs(), before_termination(term, before)
     stats = {"value_ev_new": explained_variance(val, ret)}
     if near.any():
         stats["value_err_before_term"] = err[near].mean()
@@ -697,7 +712,8 @@ def main(args: Args) -> str:
                 log_means.add(aux)
                 eval_means.add(aux)
         log_means.add(agent.update({"obs": agent.normalizer(flat(roll["obs"])), "act": flat(roll["act"]),
-                                    "logp": flat(roll["logp"]), "adv": flat(adv), "ret": flat(ret)}))
+                                    "logp": flat(roll["logp"]), "adv": flat(adv), "ret": flat(ret),
+                                    "near": flat(before_termination(roll["term"]))}))
         run.log(step, log_means.pop(), f"in the rollout that ended at step {step}")  # the rollout's one host sync
 
         # checkpoints fall on rollout boundaries; the envs' simulator states go with them

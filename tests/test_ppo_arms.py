@@ -91,3 +91,26 @@ def test_explained_variance_and_the_error_before_a_termination():
     stats = ppo.value_fit(val, ret, term)
     assert stats["value_err_before_term"] == 3.0 and stats["value_err_other"] == 1.0
     assert "value_err_before_term" not in ppo.value_fit(val, ret, torch.zeros_like(term))
+
+
+def test_the_update_reports_its_policy_change_near_falls_and_elsewhere():
+    torch.manual_seed(0)
+    agent = ppo.Agent(args_of("--minibatch-size", "16", "--update-epochs", "2"), *HOPPER)
+    data = rollout()
+    with torch.no_grad():  # the collecting policy's own log-probs: a KL of 0 before the update
+        x_actor, _ = agent.inputs(data["obs"], agent.encode(data["obs"]))
+        data["logp"] = agent.actor.log_prob(x_actor, data["act"])[0]
+    near = torch.zeros(64, dtype=torch.bool)
+    near[:10] = True
+    data["adv"][:10] *= 50  # large advantages near the fall: the policy moves most there
+    torch.manual_seed(1)
+    stats = agent.update(data | {"near": near})
+    with torch.no_grad():
+        ratio = (agent.actor.log_prob(x_actor, data["act"])[0] - data["logp"]).exp()
+        kl = (ratio - 1) - ratio.log()
+    assert stats["policy_kl_before_term"] == pytest.approx(kl[:10].mean().item(), rel=1e-5)
+    assert stats["policy_kl_other"] == pytest.approx(kl[10:].mean().item(), rel=1e-5)
+    assert stats["policy_kl_before_term"] > 0 and stats["policy_kl_other"] > 0
+    assert "policy_kl_before_term" not in agent.update(rollout())  # no fall in the rollout
+    mask = ppo.before_termination(torch.tensor([[False], [False], [True], [False]]), before=2)
+    assert mask.squeeze(-1).tolist() == [False, True, True, False]
