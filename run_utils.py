@@ -411,6 +411,11 @@ RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda"
                   "eval_frequency", "log_frequency", "checkpoint_frequency", "capture_video", "exp_name")
 
 
+def changed_settings(args: dict, saved: dict) -> list:
+    """The arguments a resume changes from its checkpoint's that it may not change."""
+    return [k for k, v in args.items() if k not in RESUMABLE_ARGS and saved.get(k) != v]
+
+
 def atomic_write(path: str, write):
     """Write to a temporary file, fsync, rename: a kill leaves the old file or the new one, never half of one."""
     tmp = f"{path}.tmp{os.getpid()}"
@@ -535,7 +540,7 @@ class Run:
         except Exception as e:  # a truncated or foreign file fails in many ways
             fail(f"cannot read the checkpoint {self.checkpoint_path} ({type(e).__name__}: {e}); start again with "
                  "--overwrite")
-        changed = [k for k, v in self.args.items() if k not in RESUMABLE_ARGS and saved.get(k) != v]
+        changed = changed_settings(self.args, saved)
         if changed:
             flags = ", ".join("--" + k.replace("_", "-") for k in changed)
             fail(f"--resume with other settings than the checkpoint's: {flags}")

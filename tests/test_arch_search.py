@@ -1,6 +1,7 @@
 """arch_search.py: a tiny grid end to end, resuming after a kill, the transition cache, best.json."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -70,11 +71,48 @@ def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
     assert 3 <= len(before) < 16, "the search was not interrupted"
 
     rerun = run_script("arch_search.py", *TINY, "--cache-dir", tmp_path / "cache", "--output-dir", tmp_path / "out")
-    assert f"{len(before)} already in" in rerun.stdout and "(cached)" in rerun.stdout
+    assert re.search(rf"(?<!\d){len(before)} already in", rerun.stdout) and "(cached)" in rerun.stdout
     after = read_csv(scores)
     keys = [(r["block"], r["layers"], r["activation"], r["seed"]) for r in after]
     assert len(after) == 16 and len(set(keys)) == 16  # each run once
     assert after[:len(before)] == before  # what was done is kept, not trained again
+
+
+# Another value of each flag, valid on its own; those in SCORED change a run's score, the others only the grid or
+# where and how fast it runs (their scores stay comparable)
+OTHER_VALUE = {"env_id": "Hopper-v4", "env_kwargs": '{"terminate_when_unhealthy": false}', "seed": 2,
+               "train_transitions": 999, "test_transitions": 99, "ofe_units": 242, "no_bn": True, "updates": 11,
+               "batch_size": 32, "learning_rate": 1e-3, "blocks": ("mlp",), "layers": (4,),
+               "activations": ("relu",), "seeds": 2, "workers": 2, "threads": 2, "cache_dir": "elsewhere"}
+SCORED = {"env_id", "env_kwargs", "seed", "train_transitions", "test_transitions", "ofe_units", "no_bn", "updates",
+          "batch_size", "learning_rate"}
+
+
+def test_a_search_refuses_a_directory_made_with_any_setting_that_changes_a_score(tmp_path, monkeypatch):
+    import dataclasses
+
+    arch = load_script("arch_search.py")
+
+    class Collecting(Exception):  # the settings passed: the search would collect its transitions now
+        pass
+
+    def stop(*_):
+        raise Collecting
+
+    monkeypatch.setattr(arch, "load_or_collect", stop)
+    base = arch.Args(layers=(2,), activations=("tanh",), seeds=1, train_transitions=500, test_transitions=100,
+                     updates=10, output_dir=str(tmp_path / "out"), cache_dir=str(tmp_path / "cache"))
+    with pytest.raises(Collecting):
+        arch.main(base)  # writes search.json
+    assert set(OTHER_VALUE) == {f.name for f in dataclasses.fields(arch.Args)} - {"output_dir", "overwrite"}
+    for name, value in OTHER_VALUE.items():
+        other = dataclasses.replace(base, **{name: value})
+        if name in SCORED:
+            with pytest.raises(SystemExit, match="other settings"):
+                arch.main(other)
+        else:
+            with pytest.raises(Collecting):
+                arch.main(other)
 
 
 @pytest.mark.slow

@@ -112,6 +112,24 @@ def test_resume_after_sigkill_continues_exactly(tmp_path, script):
     assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
 
+# What a resume may change (docs/reference.md says so): nothing that touches the learning
+MAY_CHANGE_ON_RESUME = {"total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
+                        "eval_frequency", "log_frequency", "checkpoint_frequency", "capture_video", "exp_name"}
+
+
+def another_value(v):
+    return not v if isinstance(v, bool) else v + 1 if isinstance(v, (int, float)) else \
+        (v or "") + "x" if isinstance(v, str) or v is None else (*v, 0) if isinstance(v, tuple) else [*v, 0]
+
+
+@scripts
+def test_a_resume_refuses_every_setting_but_those_that_leave_the_learning_alone(script):
+    saved = asdict(load_script(script).Args())
+    for name, value in saved.items():
+        changed = ru.changed_settings(saved | {name: another_value(value)}, saved)
+        assert changed == ([] if name in MAY_CHANGE_ON_RESUME else [name]), name
+
+
 @pytest.mark.slow
 @scripts
 def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):

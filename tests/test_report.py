@@ -257,10 +257,12 @@ def test_a_seed_run_again_is_one_sample_the_longest_run(tmp_path, capsys):
     assert line in (tmp_path / "report.md").read_text()
 
 
-def test_of_two_runs_of_a_seed_as_long_the_newest_is_kept(tmp_path):
-    for name, returns in (("old", [1.0, 2.0]), ("new", [3.0, 4.0])):
+@pytest.mark.parametrize("old,new", [("a-old", "b-new"), ("b-old", "a-new")])
+def test_of_two_runs_of_a_seed_as_long_the_newest_is_kept(tmp_path, old, new):
+    # both orders of the folders' names: the walk's order (sorted) must not decide the tie
+    for name, returns in ((old, [1.0, 2.0]), (new, [3.0, 4.0])):
         write_run(tmp_path / name, "Hopper-v4", "SAC", "SAC", "raw", 1, returns)
-    os.utime(tmp_path / "old" / "evaluations.csv", (1_000_000_000, 1_000_000_000))
+    os.utime(tmp_path / old / "evaluations.csv", (1_000_000_000, 1_000_000_000))
     out = report.report(str(tmp_path), window=100_000)
     assert out["summary"].iloc[0]["seeds"] == 1 and out["summary"].iloc[0]["actual_mean"] == 3.5
-    assert "old (20000 steps; kept new, 20000)" in " ".join(out["problems"])
+    assert f"{old} (20000 steps; kept {new}, 20000)" in " ".join(out["problems"])

@@ -1,4 +1,5 @@
 """ofenet.sb3: OFESAC and OFETD3 through Stable-Baselines3's own API, with sac_ofe.py's semantics."""
+# Stable-Baselines3 comes with [dev] (its [sb3] extra): missing, these tests fail to import rather than skip.
 
 import inspect
 import math
@@ -11,22 +12,19 @@ import numpy as np
 import pytest
 import torch
 from conftest import ROOT, read_csv, read_json
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+import ofenet
 import run_utils as ru
-
-pytest.importorskip("stable_baselines3")
-from stable_baselines3 import SAC, TD3  # noqa: E402
-from stable_baselines3.common.buffers import NStepReplayBuffer  # noqa: E402
-from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
-from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
-from stable_baselines3.common.logger import configure  # noqa: E402
-from stable_baselines3.common.monitor import Monitor  # noqa: E402
-from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
-from stable_baselines3.common.torch_layers import FlattenExtractor  # noqa: E402
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: E402
-
-import ofenet  # noqa: E402
-from ofenet.sb3 import OFESAC, OFETD3  # noqa: E402
+from ofenet.sb3 import OFESAC, OFETD3
 
 CLASSES = {"OFESAC": (OFESAC, SAC), "OFETD3": (OFETD3, TD3)}
 TINY = dict(learning_starts=100, ofe_pretrain_steps=20, batch_size=64, ofe_batch_size=64, seed=1)

@@ -1,14 +1,13 @@
 """ofenet.sb3's promises that tests/test_sb3.py does not reach: the paper's random phase by default, actions rescaled
 to [-1, 1] where the task's bounds are not, the auxiliary updates of a train() call before its agent updates."""
+# Stable-Baselines3 comes with [dev] (its [sb3] extra): missing, these tests fail to import rather than skip.
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.noise import NormalActionNoise
 
-pytest.importorskip("stable_baselines3")
-from stable_baselines3.common.noise import NormalActionNoise  # noqa: E402
-
-from ofenet.sb3 import OFESAC, OFETD3  # noqa: E402
+from ofenet.sb3 import OFESAC, OFETD3
 
 
 class RecordActions(gym.Wrapper):

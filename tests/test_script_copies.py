@@ -29,13 +29,16 @@ DIFFERENT_FLAGS = {"batch_size", "learning_starts", "learning_rate", "hidden_dim
 
 def definitions(path):
     src = open(os.path.join(ROOT, path)).read()
+    # a definition's text starts at its def line: its decorators (@torch.no_grad(), @ru.one_line_errors) go with it
+    text = lambda node: "\n".join(f"@{ast.get_source_segment(src, d)}" for d in node.decorator_list) + "\n" + \
+        ast.get_source_segment(src, node)
     found = {}
     for node in ast.parse(src).body:
         if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and node.name not in OFENET_BLOCK:
-            found[node.name] = ast.get_source_segment(src, node)
+            found[node.name] = text(node)
             for sub in node.body if isinstance(node, ast.ClassDef) else ():
                 if isinstance(sub, ast.FunctionDef):
-                    found[f"{node.name}.{sub.name}"] = ast.get_source_segment(src, sub)
+                    found[f"{node.name}.{sub.name}"] = text(sub)
     return found
 
 
