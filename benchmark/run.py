@@ -291,6 +291,14 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
     return failures
 
 
+def speed_note(cpu: str) -> str:
+    """What the CPU-hours estimate stands on, where this machine is not the one its speeds were measured on."""
+    if cpu == suites.EST_CPU:
+        return ""
+    return (f" at the speed of the {suites.EST_CPU} it was measured on; this machine's {cpu} may differ "
+            "several-fold (docs/harness.md)")
+
+
 def main(args: Args) -> int:
     runs = plan(args)
     results_dir = results_folder(args)
@@ -299,7 +307,8 @@ def main(args: Args) -> int:
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or os.cpu_count() or 1
     print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo)} finished already, {len(todo)} to run "
-          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers); "
+          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers"
+          f"{speed_note(report.cpu_name())}); "
           f"{disk_text(todo, states, workers, args.keep_checkpoints)}", flush=True)
     if args.dry_run:  # what will run, quoted to paste into a shell
         for run in runs:
@@ -330,4 +339,8 @@ def parse(argv: list) -> Args:
 
 
 if __name__ == "__main__":
-    sys.exit(main(parse(sys.argv[1:])))
+    try:
+        sys.exit(main(parse(sys.argv[1:])))
+    except BrokenPipeError:  # the plan piped into `head`: what it printed is what was asked for
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more
+        sys.exit(1)

@@ -140,6 +140,7 @@ SUITES = {
 # suite's 14 finished runs (50k steps over their mean seconds: 27 SPS with an OFENet, 92 without; a run took 20%
 # less to 48% more than the mean, with the load beside it; docs/results-short.md), PPO from `ppo-arms` (120-260
 # and 620-1420 SPS), the others from docs/learning-checks.md; rounded.
+EST_CPU = "Intel(R) Xeon(R) Processor"  # the CPU those figures come from (its /proc/cpuinfo model name)
 EST_SPS = {"sac_ofe.py": 27, "td3_ofe.py": 27, "ppo_ofe.py": 200, "ml_sac.py": 60}
 EST_SPS_RAW = {"sac_ofe.py": 90, "td3_ofe.py": 70, "ppo_ofe.py": 1000}
 

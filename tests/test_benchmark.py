@@ -129,6 +129,23 @@ def planned(stdout):
     return [shlex.split(line) for line in lines[1::2]]
 
 
+def test_a_plan_piped_into_head_ends_without_a_traceback():
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "paper",
+                             "--dry-run"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert proc.stdout.readline().startswith("suite paper: 200 runs")
+    proc.stdout.close()  # as `| head -1` does, with some 400 lines still to print
+    err = proc.stderr.read()
+    proc.wait(timeout=120)
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err[-2000:]
+
+
+def test_the_estimate_names_the_cpu_its_speeds_come_from_on_another_machine():
+    assert harness_module.speed_note(suites.EST_CPU) == ""
+    note = harness_module.speed_note("AMD EPYC")
+    assert suites.EST_CPU in note and "AMD EPYC" in note
+
+
 def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path):
     proc = harness("--suite", "paper", "--dry-run", "--results-dir", tmp_path)
     assert "200 runs" in proc.stdout and "CPU-hours" in proc.stdout and "GiB with --keep-checkpoints" in proc.stdout
