@@ -532,11 +532,11 @@ def before_termination(term, before: int = 20):
     return near
 
 
-def value_fit(val, ret, term, before: int = 20) -> dict:
+def value_fit(val, ret, near) -> dict:
     """How well the critic that collected a rollout predicts its returns (shapes (T, num_envs)); it has not trained
-    on this rollout yet. Its explained variance, and its mean absolute error on the `before` steps that end in a
-    termination (a fall) and on the others."""
-    err, near = (val - ret).abs(), before_termination(term, before)
+    on this rollout yet. Its explained variance, and its mean absolute error on the steps before a termination (a
+    fall: `near`, from before_termination) and on the others."""
+    err = (val - ret).abs()
     stats = {"value_ev_new": explained_variance(val, ret)}
     if near.any():
         stats["value_err_before_term"] = err[near].mean()
@@ -700,7 +700,8 @@ def main(args: Args) -> str:
         roll = {k: torch.stack(v) for k, v in roll.items()}
         adv, ret = advantages_and_returns(roll["rew"], roll["val"], roll["ended"], roll["bootstrap"],
                                           args.gamma, args.gae_lambda)
-        log_means.add(value_fit(roll["val"], ret, roll["term"]))
+        near = before_termination(roll["term"])  # once per rollout: the critic's fit and the update's KL use it
+        log_means.add(value_fit(roll["val"], ret, near))
         flat = lambda x: x.reshape(-1, *x.shape[2:])
 
         # The authors' order: the normaliser and the OFENet learn from the rollout first, then PPO's epochs run on
@@ -713,7 +714,7 @@ def main(args: Args) -> str:
                 eval_means.add(aux)
         log_means.add(agent.update({"obs": agent.normalizer(flat(roll["obs"])), "act": flat(roll["act"]),
                                     "logp": flat(roll["logp"]), "adv": flat(adv), "ret": flat(ret),
-                                    "near": flat(before_termination(roll["term"]))}))
+                                    "near": flat(near)}))
         run.log(step, log_means.pop(), f"in the rollout that ended at step {step}")  # the rollout's one host sync
 
         # checkpoints fall on rollout boundaries; the envs' simulator states go with them

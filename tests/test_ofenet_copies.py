@@ -7,6 +7,7 @@ import importlib
 import os
 
 import pytest
+import torch
 from conftest import ROOT
 
 START, END = "# ======== OFENet: shared by every script", "# ======== end of the shared OFENet block"
@@ -71,7 +72,6 @@ def test_nothing_outside_a_block_redefines_or_changes_what_the_block_defines():
 
 def networks(seed, **kwargs):
     """The OFENet of every file that carries the block, each built from the same seed."""
-    import torch
     modules = {name: importlib.import_module(name[:-3].replace("/", ".")) for name in BLOCK_FILES}
     built = {}
     for name, module in modules.items():
@@ -87,7 +87,6 @@ CONFIGS = [dict(block=b, activation=a) for b in ("densenet", "mlp", "resnet")
 
 @pytest.mark.parametrize("kwargs", CONFIGS, ids=lambda k: ",".join(f"{n}={v}" for n, v in k.items()))
 def test_every_copy_builds_the_same_network_and_computes_the_same_loss(kwargs):
-    import torch
     modules, built = networks(0, **kwargs)
     assert all(set(m.ACTIVATIONS) == set(modules["sac_ofe.py"].ACTIVATIONS) for m in modules.values())
     g = torch.Generator().manual_seed(1)

@@ -88,9 +88,9 @@ def test_explained_variance_and_the_error_before_a_termination():
     val, ret, term = torch.zeros(30, 2), torch.ones(30, 2), torch.zeros(30, 2, dtype=torch.bool)
     term[25, 0] = True
     val[6:26, 0] = 4.0  # off by 3 there, by 1 elsewhere
-    stats = ppo.value_fit(val, ret, term)
+    stats = ppo.value_fit(val, ret, ppo.before_termination(term))
     assert stats["value_err_before_term"] == 3.0 and stats["value_err_other"] == 1.0
-    assert "value_err_before_term" not in ppo.value_fit(val, ret, torch.zeros_like(term))
+    assert "value_err_before_term" not in ppo.value_fit(val, ret, ppo.before_termination(torch.zeros_like(term)))
 
 
 def test_the_update_reports_its_policy_change_near_falls_and_elsewhere():
