@@ -438,6 +438,8 @@ class Agent:
             if self.z_norm is not None:
                 self.z_norm.update(self.feats.encode_obs(rollout["obs"]))
             x_actor_all, x_critic_all = self.inputs(rollout["obs"], self.encode(rollout["obs"]))
+            # the actor before its epochs, on the features the normaliser and the OFENet have just moved
+            logp_before = self.actor.log_prob(x_actor_all, rollout["act"])[0]
         value_epochs = args.update_epochs if args.value_epochs is None else args.value_epochs
         for epoch in range(args.update_epochs):
             for idx in torch.randperm(n, device=self.device).split(args.minibatch_size):
@@ -466,17 +468,24 @@ class Agent:
                             "approx_kl": approx_kl, "clipfrac": clipfrac})
         with torch.no_grad():  # the critic's fit to the returns it has just been trained on
             fitted = explained_variance(self.critic(x_critic_all).squeeze(-1), rollout["ret"])
-            # How far the whole update (OFENet and actor) moved the policy from the one that collected the rollout,
-            # on the steps before a fall and on the others: where the features could make the actor change most.
-            ratio = (self.actor.log_prob(x_actor_all, rollout["act"])[0] - rollout["logp"]).exp()
-            kl = (ratio - 1) - ratio.log()
+            logp_after = self.actor.log_prob(x_actor_all, rollout["act"])[0]
         if fitted is not None:
             losses.add({"value_ev_fitted": fitted})
-        near = rollout.get("near", torch.zeros_like(kl, dtype=torch.bool))
-        if near.any():
-            losses.add({"policy_kl_before_term": kl[near].mean()})
-        if not near.all():
-            losses.add({"policy_kl_other": kl[~near].mean()})
+        # How far the update moved the policy from the one that collected the rollout, on the steps before a fall
+        # and on the others: the whole update (policy_kl), the features' drift alone (the normaliser's and the
+        # OFENet's updates under the old actor: policy_kl_features) and the actor's epochs alone on the new
+        # features (policy_kl_actor). Each is the k3 estimate (r - 1) - log r on the rollout's actions, which the
+        # collecting policy drew: unbiased for the first two, an approximation for the actor's.
+        near = rollout.get("near", torch.zeros_like(logp_after, dtype=torch.bool))
+        for name, logp_to, logp_from in (("policy_kl", logp_after, rollout["logp"]),
+                                         ("policy_kl_features", logp_before, rollout["logp"]),
+                                         ("policy_kl_actor", logp_after, logp_before)):
+            ratio = (logp_to - logp_from).exp()
+            kl = (ratio - 1) - ratio.log()
+            if near.any():
+                losses.add({f"{name}_before_term": kl[near].mean()})
+            if not near.all():
+                losses.add({f"{name}_other": kl[~near].mean()})
         return {k: v / losses.counts[k] for k, v in losses.sums.items()}
 
     def modules(self):

@@ -1,5 +1,7 @@
 """Issue 19's arms of ppo_ofe.py (each off by default) and the critic's fit that every PPO run logs."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -97,20 +99,31 @@ def test_the_update_reports_its_policy_change_near_falls_and_elsewhere():
     torch.manual_seed(0)
     agent = ppo.Agent(args_of("--minibatch-size", "16", "--update-epochs", "2"), *HOPPER)
     data = rollout()
-    with torch.no_grad():  # the collecting policy's own log-probs: a KL of 0 before the update
-        x_actor, _ = agent.inputs(data["obs"], agent.encode(data["obs"]))
-        data["logp"] = agent.actor.log_prob(x_actor, data["act"])[0]
+    with torch.no_grad():  # the collecting policy's own log-probs
+        data["logp"] = agent.actor.log_prob(agent.inputs(data["obs"], agent.encode(data["obs"]))[0], data["act"])[0]
+        for p in agent.feats.parameters():  # the OFENet's updates between the rollout and PPO's epochs
+            p.add_(0.05 * torch.randn_like(p))
+        x_actor = agent.inputs(data["obs"], agent.encode(data["obs"]))[0]
+    actor_before = copy.deepcopy(agent.actor)
     near = torch.zeros(64, dtype=torch.bool)
     near[:10] = True
     data["adv"][:10] *= 50  # large advantages near the fall: the policy moves most there
     torch.manual_seed(1)
     stats = agent.update(data | {"near": near})
+
+    def kl(actor_to, logp_from):
+        with torch.no_grad():
+            ratio = (actor_to.log_prob(x_actor, data["act"])[0] - logp_from).exp()
+        return (ratio - 1) - ratio.log()
     with torch.no_grad():
-        ratio = (agent.actor.log_prob(x_actor, data["act"])[0] - data["logp"]).exp()
-        kl = (ratio - 1) - ratio.log()
-    assert stats["policy_kl_before_term"] == pytest.approx(kl[:10].mean().item(), rel=1e-5)
-    assert stats["policy_kl_other"] == pytest.approx(kl[10:].mean().item(), rel=1e-5)
-    assert stats["policy_kl_before_term"] > 0 and stats["policy_kl_other"] > 0
+        logp_before = actor_before.log_prob(x_actor, data["act"])[0]
+    for name, k in (("policy_kl", kl(agent.actor, data["logp"])), ("policy_kl_features", kl(actor_before, data["logp"])),
+                    ("policy_kl_actor", kl(agent.actor, logp_before))):
+        assert stats[f"{name}_before_term"] == pytest.approx(k[:10].mean().item(), rel=1e-5), name
+        assert stats[f"{name}_other"] == pytest.approx(k[10:].mean().item(), rel=1e-5), name
+        assert stats[f"{name}_before_term"] > 0 and stats[f"{name}_other"] > 0, name
+    # three different measures: the drift is the features' alone, the epochs' the actor's alone
+    assert len({round(float(stats[f"{n}_other"]), 8) for n in ("policy_kl", "policy_kl_features", "policy_kl_actor")}) == 3
     assert "policy_kl_before_term" not in agent.update(rollout())  # no fall in the rollout
     mask = ppo.before_termination(torch.tensor([[False], [False], [True], [False]]), before=2)
     assert mask.squeeze(-1).tolist() == [False, True, True, False]
