@@ -436,6 +436,7 @@ def main(args: Args) -> str:
         os.makedirs(out, exist_ok=True)
     except OSError as e:
         ru.fail(f"cannot create the output directory {out}: {e.strerror}")
+    ru.hold_run_lock(out)  # a second search into the same directory would interleave its scores
     scores_path, config_path = os.path.join(out, "scores.csv"), os.path.join(out, "search.json")
     settings = {k: getattr(args, k) for k in SETTINGS}
     if os.path.exists(config_path):

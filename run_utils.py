@@ -46,6 +46,9 @@ def one_line_errors(main):
             return main(*args, **kwargs)
         except Refusal as e:
             raise SystemExit(f"{prog}: error: {e}") from None
+        finally:  # the run is over, however it ended: its directory is free (an in-process caller may go on)
+            for run_dir in list(_held_locks):
+                release_run_lock(run_dir)
 
     return wrapped
 
@@ -469,6 +472,46 @@ class EvaluationLog:
         append_csv_row(self.path, CSV_FIELDS, row)
 
 
+RUN_LOCK = ".lock"  # in a run directory: held by the training that writes it (benchmark/run.py reads it too)
+_held_locks = {}  # run directory -> its open lock file, for the life of this process's training
+
+
+def hold_run_lock(run_dir: str):
+    """Refuse a second training into a directory that one is writing (two harness invocations of one suite, or a
+    hand run beside a suite): an advisory lock, which the OS drops when its process ends, however it ends."""
+    try:
+        import fcntl
+    except ImportError:  # not on POSIX: no lock
+        return
+    key = os.path.realpath(run_dir)
+    if key in _held_locks:  # this process's own earlier run into the same directory (tests run scripts in-process)
+        return
+    f = open(os.path.join(run_dir, RUN_LOCK), "a+")
+    for _ in range(10):  # a harness's look at the lock holds it for an instant: try again for a second
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            break
+        except OSError:
+            time.sleep(0.1)
+    else:
+        f.seek(0)
+        pid = f.read().strip() or "?"
+        f.close()
+        fail(f"{run_dir} is being written by another training (pid {pid}): let it finish, or choose another "
+             "--output-dir")
+    f.seek(0)
+    f.truncate()
+    f.write(str(os.getpid()))
+    f.flush()
+    _held_locks[key] = f
+
+
+def release_run_lock(run_dir: str):
+    f = _held_locks.pop(os.path.realpath(run_dir), None)
+    if f is not None:
+        f.close()  # closing the file drops the lock
+
+
 def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
     """Check the run directory (results of another run, free disk) before anything in it is replaced."""
     run_dir = args["output_dir"] or f"runs/{args['env_id']}__{args['exp_name']}__{args['seed']}__{int(time.time())}"
@@ -496,6 +539,7 @@ def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
         os.remove(os.path.join(run_dir, ".write-test"))
     except OSError as e:
         fail(f"cannot write to the output directory {run_dir}: {e.strerror}")
+    hold_run_lock(run_dir)  # before Run.start replaces anything of an earlier run
     return run_dir
 
 
@@ -688,4 +732,5 @@ class Run:
             wandb.finish()
         for env in envs:
             env.close()
+        release_run_lock(self.dir)
         return self.dir

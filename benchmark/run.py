@@ -178,9 +178,30 @@ def same_run(command: list, other: list) -> bool:
     return key(command) == key(other)
 
 
+RUN_LOCK = ".lock"  # run_utils.RUN_LOCK: the training that writes a run directory holds it
+
+
+def running_elsewhere(run_dir: str) -> bool:
+    """Whether a training (another harness's, or one by hand) is writing `run_dir` now: it holds the lock."""
+    try:
+        import fcntl
+        with open(os.path.join(run_dir, RUN_LOCK)) as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                return True
+            fcntl.flock(f, fcntl.LOCK_UN)
+    except (ImportError, OSError):  # not on POSIX, or no lock file: nobody
+        pass
+    return False
+
+
 def status(run: dict) -> str:
-    """finished (its evaluations reached the target and it ended: model.pt or run_summary.json), changed (it
-    finished, for a command that the suite no longer gives: it runs again), resumable (a checkpoint), or new."""
+    """running (another process is training it: left alone), finished (its evaluations reached the target and it
+    ended: model.pt or run_summary.json), changed (it finished, for a command that the suite no longer gives: it
+    runs again), resumable (a checkpoint), or new."""
+    if running_elsewhere(run["run_dir"]):
+        return "running"
     # The last row comes before model.pt: a run killed between them has not finished. model.pt is not stored in
     # git, run_summary.json is (the harness writes it once the run exits cleanly).
     ended = any(os.path.exists(os.path.join(run["run_dir"], f)) for f in ("model.pt", "run_summary.json"))
@@ -303,10 +324,12 @@ def main(args: Args) -> int:
     runs = plan(args)
     results_dir = results_folder(args)
     states = {run["key"]: status(run) for run in runs}
-    todo = [run for run in runs if states[run["key"]] != "finished"]
+    todo = [run for run in runs if states[run["key"]] not in ("finished", "running")]
+    elsewhere = sum(state == "running" for state in states.values())
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or os.cpu_count() or 1
-    print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo)} finished already, {len(todo)} to run "
+    print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo) - elsewhere} finished already, "
+          + (f"{elsewhere} running in another process (left to it), " if elsewhere else "") + f"{len(todo)} to run "
           f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers"
           f"{speed_note(report.cpu_name())}); "
           f"{disk_text(todo, states, workers, args.keep_checkpoints)}", flush=True)
@@ -315,7 +338,7 @@ def main(args: Args) -> int:
             state = states[run["key"]]
             # the state on a comment line of its own: the command's line pastes into a shell whole
             print(f"# {run['key']}: {state}")
-            print(shlex.join(run["command"] if state == "finished" else final_command(run, state)))
+            print(shlex.join(run["command"] if state in ("finished", "running") else final_command(run, state)))
         return 0
     failures = launch_and_summarize(args, runs, todo, states, workers) if todo else {}
     report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),

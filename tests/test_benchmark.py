@@ -261,6 +261,41 @@ def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_res
     assert commands["sac-ofe"][-1] == "--overwrite"
 
 
+def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path):
+    import run_utils as ru
+
+    assert harness_module.RUN_LOCK == ru.RUN_LOCK
+    run_dir = tmp_path / "suite" / "Hopper-v4" / "sac-ofe" / "seed1"
+    run_dir.mkdir(parents=True)
+    (run_dir / "checkpoint.pt").write_bytes(b"x")  # resumable, were nobody training it
+    run = {"run_dir": str(run_dir), "steps": 600}
+    ru.hold_run_lock(str(run_dir))  # this test's process is the training that writes it
+    try:
+        assert harness_module.status(run) == "running"
+        proc = harness("--suite", "quick", "--envs", "Hopper-v4", "--seeds", 1, "--dry-run", "--results-dir",
+                       tmp_path / "suite")
+        assert "# Hopper-v4/sac-ofe/seed1: running" in proc.stdout
+        assert "0 finished already, 1 running in another process (left to it), 1 to run" in proc.stdout
+        # a second training into it, as a harness would start it: one line, and nothing of the first replaced
+        proc = run_script("sac_ofe.py", "--env-id", "Hopper-v4", *TINY_ARGS["sac_ofe.py"], "--output-dir", run_dir,
+                          "--overwrite", check=False)
+        assert proc.returncode == 1 and "Traceback" not in proc.stderr
+        assert f"{run_dir} is being written by another training (pid {os.getpid()})" in proc.stderr
+        assert (run_dir / "checkpoint.pt").read_bytes() == b"x"
+    finally:
+        ru.release_run_lock(str(run_dir))
+    assert harness_module.status(run) == "resumable"
+
+    @ru.one_line_errors
+    def refused_main():  # a training that takes its directory and then refuses: the directory is free again
+        ru.hold_run_lock(str(run_dir))
+        assert harness_module.running_elsewhere(str(run_dir))
+        ru.fail("refused")
+    with pytest.raises(SystemExit):
+        refused_main()
+    assert not harness_module.running_elsewhere(str(run_dir)) and not ru._held_locks
+
+
 @pytest.mark.slow
 def test_throughput_quick_mode_times_every_script(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "throughput.py"), "--quick", "--output",
