@@ -107,7 +107,7 @@ def plan(args: Args) -> list:
     for env_id in args.envs or ():
         check_env(env_id)
     steps = args.total_timesteps or suite.total_timesteps
-    runs = []
+    cpu, runs = report.cpu_name(), []  # the estimate takes this CPU model's measured speeds where it has them
     for env_id in args.envs or suite.envs:
         for key in args.methods or suite.methods:
             method = suites.METHODS[key]
@@ -126,7 +126,7 @@ def plan(args: Args) -> list:
                 runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
                              "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
                              "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,
-                             "cost_s": steps / suites.estimated_sps(method), "flags": flags,
+                             "cost_s": steps / suites.estimated_sps(method, cpu), "flags": flags,
                              "random_steps": suites.random_steps(method.script, flags)})
     # Refused here, not scaled to the budget: the random phase is part of what a suite compares, and a run
     # that is all random phase would only fail, once per run.
@@ -313,8 +313,8 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
 
 
 def speed_note(cpu: str) -> str:
-    """What the CPU-hours estimate stands on, where this machine is not the one its speeds were measured on."""
-    if cpu == suites.EST_CPU:
+    """What the CPU-hours estimate stands on, where this machine is none of those its speeds were measured on."""
+    if cpu in suites.EST_SPS:
         return ""
     return (f" at the speed of the {suites.EST_CPU} it was measured on; this machine's {cpu} may differ "
             "several-fold (docs/harness.md)")

@@ -135,19 +135,27 @@ SUITES = {
                             1_000_000),
 }
 
-# Env steps per second of one run with one torch thread, two runs side by side on this project's 2-core Xeon, over
-# whole runs (random phase and pre-training included), for --dry-run's estimate of CPU-hours: SAC from the `short`
-# suite's 14 finished runs (50k steps over their mean seconds: 27 SPS with an OFENet, 92 without; a run took 20%
-# less to 48% more than the mean, with the load beside it; docs/results-short.md), PPO from `ppo-arms` (120-260
-# and 620-1420 SPS), the others from docs/learning-checks.md; rounded.
-EST_CPU = "Intel(R) Xeon(R) Processor"  # the CPU those figures come from (its /proc/cpuinfo model name)
-EST_SPS = {"sac_ofe.py": 27, "td3_ofe.py": 27, "ppo_ofe.py": 200, "ml_sac.py": 60}
-EST_SPS_RAW = {"sac_ofe.py": 90, "td3_ofe.py": 70, "ppo_ofe.py": 1000}
+# Env steps per second of one run with one torch thread, two runs side by side on this project's 2-core machines,
+# over whole runs (random phase and pre-training included), for --dry-run's estimate of CPU-hours, per CPU model (its
+# /proc/cpuinfo model name): (with an OFENet, without), rounded. The Intel Xeon: SAC from the `short` suite's 14
+# finished runs (50k steps over their mean seconds: 27 SPS with an OFENet, 92 without; a run took 20% less to 48%
+# more than the mean, with the load beside it; docs/results-short.md), PPO from `ppo-arms` (120-260 and 620-1420
+# SPS), the others from docs/learning-checks.md. The AMD EPYC (2026-12-16, its stored runs' run_summary.json): PPO
+# (OFE) 106-110 SPS at 150k (its default; 165-175 with 24 or 60 units), PPO 241-559, SAC (OFE) 10.6 (HalfCheetah-v4);
+# where it ran no such run, the Xeon's figure times 0.4 (SAC (OFE)'s 10.6 / 27).
+EST_SPS = {
+    "Intel(R) Xeon(R) Processor": ({"sac_ofe.py": 27, "td3_ofe.py": 27, "ppo_ofe.py": 200, "ml_sac.py": 60},
+                                   {"sac_ofe.py": 90, "td3_ofe.py": 70, "ppo_ofe.py": 1000}),
+    "AMD EPYC": ({"sac_ofe.py": 11, "td3_ofe.py": 11, "ppo_ofe.py": 110, "ml_sac.py": 24},
+                 {"sac_ofe.py": 36, "td3_ofe.py": 28, "ppo_ofe.py": 450}),
+}
+EST_CPU = "Intel(R) Xeon(R) Processor"  # whose figures stand in for a CPU the table does not know
 
 
-def estimated_sps(method: Method) -> float:
+def estimated_sps(method: Method, cpu: str = EST_CPU) -> float:
+    with_ofe, without = EST_SPS.get(cpu, EST_SPS[EST_CPU])
     raw = "--no-ofe" in method.flags or "--same-params" in method.flags
-    return (EST_SPS_RAW if raw else EST_SPS).get(method.script, 30)
+    return (without if raw else with_ofe).get(method.script, with_ofe["sac_ofe.py"])
 
 
 # Every script's default --learning-starts (tests/test_benchmark.py compares them).

@@ -18,6 +18,7 @@ import tyro
 from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, tensorboard_tags
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
+import report  # noqa: E402
 import run as harness_module  # noqa: E402
 import suites  # noqa: E402
 
@@ -140,10 +141,16 @@ def test_a_plan_piped_into_head_ends_without_a_traceback():
     assert "Traceback" not in err and "BrokenPipeError" not in err, err[-2000:]
 
 
-def test_the_estimate_names_the_cpu_its_speeds_come_from_on_another_machine():
-    assert harness_module.speed_note(suites.EST_CPU) == ""
-    note = harness_module.speed_note("AMD EPYC")
-    assert suites.EST_CPU in note and "AMD EPYC" in note
+def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_another_machine():
+    assert harness_module.speed_note(suites.EST_CPU) == "" and harness_module.speed_note("AMD EPYC") == ""
+    note = harness_module.speed_note("Zen 9 Engineering Sample")
+    assert suites.EST_CPU in note and "Zen 9 Engineering Sample" in note
+    ppo, sac = suites.METHODS["ppo-ofe"], suites.METHODS["sac"]
+    assert suites.estimated_sps(ppo, "AMD EPYC") == 110 and suites.estimated_sps(ppo) == 200
+    assert suites.estimated_sps(sac, "AMD EPYC") == 36 and suites.estimated_sps(sac, "Zen 9 Engineering Sample") == 90
+    # the plan's costs are this machine's: 150k steps of PPO (OFE) at its CPU's speed
+    runs = harness_module.plan(harness_module.parse(["--suite", "ppo-arms", "--methods", "ppo-ofe", "--seeds", "1"]))
+    assert runs[0]["cost_s"] == pytest.approx(150_000 / suites.estimated_sps(ppo, report.cpu_name()))
 
 
 def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path):
