@@ -36,13 +36,17 @@ def die_with_parent():
         pass
 
 
-def run_local(runs: list, workers: int, progress) -> dict:
-    """Run up to `workers` commands at once; returns {run key: (return code, seconds, log tail)}."""
+def run_local(runs: list, workers: int, progress, still_to_run=lambda run: True) -> dict:
+    """Run up to `workers` commands at once; returns {run key: (return code, seconds, log tail)}. A run for which
+    `still_to_run` is false when its turn comes (another process has finished it or is training it) is skipped."""
     pending, running, results = list(runs), {}, {}
     try:
         while pending or running:
             while pending and len(running) < workers:
                 run = pending.pop(0)
+                if not still_to_run(run):
+                    progress("skip", run)
+                    continue
                 log = open(os.path.join(run["run_dir"], "log.txt"), "a")
                 proc = subprocess.Popen(run["command"], cwd=ROOT, env=child_env(), stdout=log,
                                         stderr=subprocess.STDOUT, preexec_fn=die_with_parent)

@@ -263,7 +263,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
             "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")} | {"suite": args.suite})
 
-    t0, counts, cost_done, started = time.time(), {"running": 0, "done": 0, "failed": 0}, 0.0, {}
+    t0, counts, cost_done, started = time.time(), {"running": 0, "done": 0, "failed": 0, "skipped": 0}, 0.0, {}
     busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
     total_cost = sum(run["cost_s"] for run in todo)
 
@@ -273,6 +273,10 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
             started[run["key"]] = time.time()
             counts["running"] += 1
             word = "resume" if "--resume" in run["command"] else "start"
+        elif event == "skip":
+            counts["skipped"] += 1
+            cost_done += run["cost_s"]
+            word = "skip (another process finished it or is training it)"
         else:
             counts["running"] -= 1
             counts["done" if code == 0 else "failed"] += 1
@@ -284,13 +288,15 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
             word = "done" if code == 0 else f"FAILED ({code})"
         elapsed = time.time() - t0
         eta = elapsed / cost_done * (total_cost - cost_done) if cost_done else total_cost / workers
-        print(f"[{counts['done']}/{len(todo)} done | {counts['running']} {busy} | {counts['failed']} failed | "
+        skipped = f" | {counts['skipped']} skipped" if counts["skipped"] else ""
+        print(f"[{counts['done']}/{len(todo)} done | {counts['running']} {busy} | {counts['failed']} failed{skipped} | "
               f"ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}] {word}: {run['key']}", flush=True)
 
     if args.launcher == "ray":
         results = launch.run_ray(todo, args.ray_address, progress)
     else:
-        results = launch.run_local(todo, workers, progress)
+        # a second harness on the same suite may have finished a run, or be training it, by the time its turn comes
+        results = launch.run_local(todo, workers, progress, lambda run: status(run) not in ("finished", "running"))
 
     failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail) in results.items() if code != 0}
     path = os.path.join(results_folder(args), "summary.json")

@@ -303,6 +303,25 @@ def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path):
     assert not harness_module.running_elsewhere(str(run_dir)) and not ru._held_locks
 
 
+def test_a_run_that_another_process_takes_up_after_the_plan_is_skipped_when_its_turn_comes(tmp_path, capsys):
+    import run_utils as ru
+
+    args = harness_module.parse(["--suite", "smoke", "--methods", "sac-ofe", "--seeds", "1", "--workers", "1",
+                                 "--results-dir", str(tmp_path)])
+    runs = harness_module.plan(args)
+    states = {run["key"]: harness_module.status(run) for run in runs}
+    assert list(states.values()) == ["new"]
+    os.makedirs(runs[0]["run_dir"])
+    ru.hold_run_lock(runs[0]["run_dir"])  # a second harness starts it between this one's plan and its launch
+    try:
+        failures = harness_module.launch_and_summarize(args, runs, runs, states, 1)
+    finally:
+        ru.release_run_lock(runs[0]["run_dir"])
+    assert failures == {}
+    assert "1 skipped" in capsys.readouterr().out and not os.path.exists(os.path.join(runs[0]["run_dir"], "log.txt"))
+    assert read_json(tmp_path / "summary.json")["durations_s"] == {}
+
+
 @pytest.mark.slow
 def test_throughput_quick_mode_times_every_script(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "throughput.py"), "--quick", "--output",
