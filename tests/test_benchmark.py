@@ -334,6 +334,7 @@ def test_throughput_quick_mode_times_every_script(tmp_path):
     assert "| sac_ofe.py OFE |" in (tmp_path / "throughput.md").read_text()
 
 
+@pytest.mark.slow
 def test_the_plan_refuses_what_cannot_run(tmp_path):
     """Bad input to the harness: one line and a non-zero exit, before any run is planned or started."""
     (tmp_path / "a-file").write_text("")
@@ -354,6 +355,7 @@ def test_the_plan_refuses_what_cannot_run(tmp_path):
     assert os.listdir(tmp_path) == ["a-file"]
 
 
+@pytest.mark.slow
 def test_a_budget_within_the_random_phase_is_refused_with_the_flags_that_fix_it(tmp_path):
     proc = harness("--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir", tmp_path, check=False)
     assert proc.returncode != 0 and proc.stdout == ""

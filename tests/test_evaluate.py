@@ -219,6 +219,7 @@ def test_evaluate_refuses_what_it_cannot_do_and_writes_nothing(runs, tmp_path, m
     assert sorted(os.listdir(run_dir)) == ["evaluations.csv", "model.pt"]  # no evaluate.json, no videos
 
 
+@pytest.mark.slow
 def test_a_training_run_without_video_says_so_and_trains_on(tmp_path, monkeypatch, capsys):
     import tyro
 
@@ -253,6 +254,7 @@ def test_a_killed_run_is_scored_from_its_last_checkpoint_and_says_so(tmp_path):
     assert "model.pt's policy" in one_error_line(run_script("evaluate.py", killed, "--check", check=False))
 
 
+@pytest.mark.slow
 def test_a_video_dir_under_a_file_is_refused_before_any_episode(tmp_path):
     (tmp_path / "a-file").write_text("")
     for video_dir in (tmp_path / "a-file", tmp_path / "a-file" / "videos"):

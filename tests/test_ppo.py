@@ -46,6 +46,7 @@ def test_ppo_ofenet_has_no_action_branch():
     assert agent.actor.mean[0].in_features == 251 and agent.critic[0].in_features == 251
 
 
+@pytest.mark.slow
 def test_normalizer_round_trips_through_model_pt(tmp_path):
     out = tmp_path / "run"
     run_script("ppo_ofe.py", "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS["ppo_ofe.py"])

@@ -192,8 +192,8 @@ def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
         main(script, *RUNS[script], "--output-dir", out, "--resume")
 
 
-# the fast loop checks an off-policy script and PPO; every script guards through run_utils.py's loss logger
-@pytest.mark.parametrize("script", [s if s in ("sac_ofe.py", "ppo_ofe.py") else pytest.param(s, marks=pytest.mark.slow)
+# the fast loop checks an off-policy script; every script guards through run_utils.py's loss logger
+@pytest.mark.parametrize("script", [s if s == "sac_ofe.py" else pytest.param(s, marks=pytest.mark.slow)
                                     for s in sorted(RUNS)])
 def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script):
     """Checkpoints every 50 steps: the off-policy scripts write some in the random phase, before the huge learning rate

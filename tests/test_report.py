@@ -104,6 +104,7 @@ def coverage(draw, true_mean, n, reps=20_000):
     return float(np.mean(hits))
 
 
+@pytest.mark.slow
 def test_the_interval_holds_its_level_at_3_5_and_10_seeds():
     # The report's own function on known distributions, 20,000 samples each (Monte Carlo error about 0.15 points).
     # The old percentile bootstrap covered 76%, 84% and 90% of normal samples here.
@@ -216,6 +217,7 @@ def test_each_method_keeps_its_colour_in_every_panel(tmp_path):
     assert len({drawn["Ant-v4"]["SAC (OFE)"], drawn["Ant-v4"]["SAC"], drawn["Walker2d-v4"]["TD3"]}) == 3
 
 
+@pytest.mark.slow
 def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path):
     write_run(tmp_path / "runs" / "a", "Hopper-v4", "SAC", "SAC", "raw", 1, [1.0, 2.0])
     write_run(tmp_path / "runs" / "b", "Hopper-v4", "SAC", "SAC", "raw", 2, [3.0, 4.0])

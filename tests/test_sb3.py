@@ -173,7 +173,8 @@ def test_the_pretraining_summary_counts_the_transitions_of_every_env(capsys):
     assert f"{TINY['ofe_pretrain_steps']} updates on 100 transitions" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "OFETD3" else n for n in CLASSES])
+@pytest.mark.slow  # both classes: the fast loop keeps the SB3 classes' construction and refusals
+@pytest.mark.parametrize("name", CLASSES)
 def test_ofe_lr_takes_an_sb3_schedule(name, tmp_path):
     schedule = lambda progress_remaining: 1e-4 + 1e-3 * progress_remaining
     model = make(name, gym.make("Hopper-v4"), learning_rate=schedule, ofe_lr=schedule, **TINY)
