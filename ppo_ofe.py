@@ -477,14 +477,15 @@ class Agent:
         # features (policy_kl_actor). Each is the k3 estimate (r - 1) - log r on the rollout's actions, which the
         # collecting policy drew: unbiased for the first two, an approximation for the actor's.
         near = rollout.get("near", torch.zeros_like(logp_after, dtype=torch.bool))
+        any_near, all_near = bool(near.any()), bool(near.all())  # two host syncs per rollout, not six
         for name, logp_to, logp_from in (("policy_kl", logp_after, rollout["logp"]),
                                          ("policy_kl_features", logp_before, rollout["logp"]),
                                          ("policy_kl_actor", logp_after, logp_before)):
             ratio = (logp_to - logp_from).exp()
             kl = (ratio - 1) - ratio.log()
-            if near.any():
+            if any_near:
                 losses.add({f"{name}_before_term": kl[near].mean()})
-            if not near.all():
+            if not all_near:
                 losses.add({f"{name}_other": kl[~near].mean()})
         return {k: v / losses.counts[k] for k, v in losses.sums.items()}
 
