@@ -117,13 +117,15 @@ def test_the_update_reports_its_policy_change_near_falls_and_elsewhere():
         return (ratio - 1) - ratio.log()
     with torch.no_grad():
         logp_before = actor_before.log_prob(x_actor, data["act"])[0]
-    for name, k in (("policy_kl", kl(agent.actor, data["logp"])), ("policy_kl_features", kl(actor_before, data["logp"])),
+    for name, k in (("policy_kl", kl(agent.actor, data["logp"])),
+                    ("policy_kl_features", kl(actor_before, data["logp"])),
                     ("policy_kl_actor", kl(agent.actor, logp_before))):
         assert stats[f"{name}_before_term"] == pytest.approx(k[:10].mean().item(), rel=1e-5), name
         assert stats[f"{name}_other"] == pytest.approx(k[10:].mean().item(), rel=1e-5), name
         assert stats[f"{name}_before_term"] > 0 and stats[f"{name}_other"] > 0, name
     # three different measures: the drift is the features' alone, the epochs' the actor's alone
-    assert len({round(float(stats[f"{n}_other"]), 8) for n in ("policy_kl", "policy_kl_features", "policy_kl_actor")}) == 3
+    names = ("policy_kl", "policy_kl_features", "policy_kl_actor")
+    assert len({round(float(stats[f"{n}_other"]), 8) for n in names}) == 3
     assert "policy_kl_before_term" not in agent.update(rollout())  # no fall in the rollout
     mask = ppo.before_termination(torch.tensor([[False], [False], [True], [False]]), before=2)
     assert mask.squeeze(-1).tolist() == [False, True, True, False]
