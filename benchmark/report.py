@@ -94,8 +94,11 @@ def load_runs(results_dir: str) -> tuple:
             if list(curve.columns) != list(COLUMNS):
                 raise ValueError(f"columns {list(curve.columns)}, not {list(COLUMNS)}")
             curve = curve[["global_step", "return_mean"]].astype({"global_step": int, "return_mean": float})
-            if curve.empty or curve["return_mean"].isna().any() or not curve["global_step"].is_monotonic_increasing:
-                raise ValueError("no evaluation, a missing value, or steps out of order")
+            if curve.empty:  # the script writes the header as it starts, each row as it evaluates
+                problems.append(f"{root}: no evaluation yet (the run has started, or was stopped before its first)")
+                continue
+            if curve["return_mean"].isna().any() or not curve["global_step"].is_monotonic_increasing:
+                raise ValueError("a missing value, or steps out of order")
             # A harness run still under way (or killed) would be scored on a shorter run than its seeds: left out.
             if meta is not None and "steps" in meta and curve["global_step"].iloc[-1] < int(meta["steps"]):
                 problems.append(f"{root}: left out, unfinished (evaluated up to step {curve['global_step'].iloc[-1]}"

@@ -75,10 +75,17 @@ def test_report_skips_corrupt_and_missing_results_and_reads_runs_made_by_hand(tm
     (tmp_path / "missing" / "config.json").write_text("{}")
     (tmp_path / "planned").mkdir()  # the harness's plan of a run not yet started
     (tmp_path / "planned" / "run.json").write_text(json.dumps({"env_id": "Walker2d-v4", "seed": 2}))
+    (tmp_path / "started").mkdir()  # a run under way, before its first evaluation: evaluations.csv's header only
+    (tmp_path / "started" / "run.json").write_text(json.dumps({"env_id": "Walker2d-v4", "label": "TD3",
+                                                               "algo": "TD3", "role": "raw", "seed": 3}))
+    (tmp_path / "started" / "evaluations.csv").write_text(",".join(report.COLUMNS) + "\n")
     write_config(tmp_path / "by_hand", "ppo_ofe.py", [3.0, 4.0], env_id="Hopper-v5", seed=3, no_ofe=True,
                  horizon=2048)
     out = report.report(str(tmp_path), window=100_000)
     assert out["runs"] == 2
+    started = f"{tmp_path / 'started'}: "
+    assert [p for p in out["problems"] if p.startswith(started)] == [
+        started + "no evaluation yet (the run has started, or was stopped before its first)"]
     assert any("corrupt" in p and "skipped" in p for p in out["problems"])
     assert any("missing" in p and "no evaluations.csv" in p for p in out["problems"])
     assert any("planned" in p and "not started" in p for p in out["problems"])
