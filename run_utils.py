@@ -472,13 +472,13 @@ class EvaluationLog:
         append_csv_row(self.path, CSV_FIELDS, row)
 
 
-RUN_LOCK = ".lock"  # in a run directory: held by the training that writes it (benchmark/run.py reads it too)
-_held_locks = {}  # run directory -> its open lock file, for the life of this process's training
+_held_locks = {}  # run directory -> an open descriptor of it, locked, for the life of this process's training
 
 
 def hold_run_lock(run_dir: str):
     """Refuse a second training into a directory that one is writing (two harness invocations of one suite, or a
-    hand run beside a suite): an advisory lock, which the OS drops when its process ends, however it ends."""
+    hand run beside a suite): an advisory lock on the directory itself (no file in it), which the OS drops when
+    its process ends, however it ends; benchmark/run.py looks at the same lock."""
     try:
         import fcntl
     except ImportError:  # not on POSIX: no lock
@@ -486,30 +486,23 @@ def hold_run_lock(run_dir: str):
     key = os.path.realpath(run_dir)
     if key in _held_locks:  # this process's own earlier run into the same directory (tests run scripts in-process)
         return
-    f = open(os.path.join(run_dir, RUN_LOCK), "a+")
+    fd = os.open(run_dir, os.O_RDONLY)
     for _ in range(10):  # a harness's look at the lock holds it for an instant: try again for a second
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             break
         except OSError:
             time.sleep(0.1)
     else:
-        f.seek(0)
-        pid = f.read().strip() or "?"
-        f.close()
-        fail(f"{run_dir} is being written by another training (pid {pid}): let it finish, or choose another "
-             "--output-dir")
-    f.seek(0)
-    f.truncate()
-    f.write(str(os.getpid()))
-    f.flush()
-    _held_locks[key] = f
+        os.close(fd)
+        fail(f"{run_dir} is being written by another training: let it finish, or choose another --output-dir")
+    _held_locks[key] = fd
 
 
 def release_run_lock(run_dir: str):
-    f = _held_locks.pop(os.path.realpath(run_dir), None)
-    if f is not None:
-        f.close()  # closing the file drops the lock
+    fd = _held_locks.pop(os.path.realpath(run_dir), None)
+    if fd is not None:
+        os.close(fd)  # closing it drops the lock
 
 
 def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:

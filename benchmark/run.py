@@ -178,22 +178,22 @@ def same_run(command: list, other: list) -> bool:
     return key(command) == key(other)
 
 
-RUN_LOCK = ".lock"  # run_utils.RUN_LOCK: the training that writes a run directory holds it
-
-
 def running_elsewhere(run_dir: str) -> bool:
-    """Whether a training (another harness's, or one by hand) is writing `run_dir` now: it holds the lock."""
+    """Whether a training (another harness's, or one by hand) is writing `run_dir` now: it holds a lock on the
+    directory (run_utils.hold_run_lock)."""
     try:
         import fcntl
-        with open(os.path.join(run_dir, RUN_LOCK)) as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                return True
-            fcntl.flock(f, fcntl.LOCK_UN)
-    except (ImportError, OSError):  # not on POSIX, or no lock file: nobody
-        pass
-    return False
+        fd = os.open(run_dir, os.O_RDONLY)
+    except (ImportError, OSError):  # not on POSIX, or no directory yet: nobody
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
 
 
 def status(run: dict) -> str:

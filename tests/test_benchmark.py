@@ -271,7 +271,6 @@ def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_res
 def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path):
     import run_utils as ru
 
-    assert harness_module.RUN_LOCK == ru.RUN_LOCK
     run_dir = tmp_path / "suite" / "Hopper-v4" / "sac-ofe" / "seed1"
     run_dir.mkdir(parents=True)
     (run_dir / "checkpoint.pt").write_bytes(b"x")  # resumable, were nobody training it
@@ -287,7 +286,7 @@ def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path):
         proc = run_script("sac_ofe.py", "--env-id", "Hopper-v4", *TINY_ARGS["sac_ofe.py"], "--output-dir", run_dir,
                           "--overwrite", check=False)
         assert proc.returncode == 1 and "Traceback" not in proc.stderr
-        assert f"{run_dir} is being written by another training (pid {os.getpid()})" in proc.stderr
+        assert f"{run_dir} is being written by another training: let it finish" in proc.stderr
         assert (run_dir / "checkpoint.pt").read_bytes() == b"x"
     finally:
         ru.release_run_lock(str(run_dir))
