@@ -9,6 +9,10 @@ import sys
 
 import pytest
 
+# One torch thread per test process: pytest-xdist runs a worker per core, and a second torch thread in each
+# oversubscribes the cores (test_ofenet_copies' few small matmuls took 7.4 s a test with two, 0.08 s with one).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
@@ -32,6 +36,13 @@ FAST_LOOP_RUNS = {
     "ml_sac.py": "tests/test_ml_sac.py::test_smoke[Walker2d-v4-third]",
     "arch_search.py": "tests/test_arch_search.py::test_tiny_grid_end_to_end",
 }
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Each test starts on one thread, whatever an in-process run before it set (--threads)."""
+    import torch
+    torch.set_num_threads(1)
 
 
 @pytest.hookimpl(tryfirst=True)  # before -m and -k deselect: whatever this session selects
