@@ -15,6 +15,7 @@ no work. A run that finishes removes its checkpoint.pt (--keep-checkpoints keeps
 suite's would fill about 160 GiB.
 """
 
+import contextlib
 import importlib
 import json
 import os
@@ -147,6 +148,23 @@ def plan(args: Args) -> list:
 _DIMS = {}
 
 
+@contextlib.contextmanager
+def quiet_mujoco():
+    """MuJoCo's own warnings dropped while the plan builds a task for its sizes: MuJoCo 4.1 prints one for
+    HalfCheetah's XML (settotalmass deprecated) to stderr and MUJOCO_LOG.TXT; the runs themselves still print it."""
+    try:
+        import mujoco
+    except ImportError:
+        yield
+        return
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda message: None)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
 def env_dims(env_id: str, flags: list):
     """(observation size, action size) of the task with its --env-kwargs, for the disk estimate; None if it fails
     to build (the run itself then reports why)."""
@@ -155,7 +173,7 @@ def env_dims(env_id: str, flags: list):
         try:
             import gymnasium as gym
 
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), quiet_mujoco():
                 warnings.simplefilter("ignore")  # v4 tasks' deprecation notes: the runs print their own
                 env = gym.make(env_id, **json.loads(kwargs))
             _DIMS[env_id, kwargs] = (env.observation_space.shape[0], env.action_space.shape[0])

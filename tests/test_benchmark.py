@@ -156,6 +156,8 @@ def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_
 def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path):
     proc = harness("--suite", "paper", "--dry-run", "--results-dir", tmp_path)
     assert "200 runs" in proc.stdout and "CPU-hours" in proc.stdout and "GiB with --keep-checkpoints" in proc.stdout
+    # the plan builds HalfCheetah for its sizes: MuJoCo's note on its XML is not a new user's first line
+    assert proc.stdout.startswith("suite paper:") and "WARNING" not in proc.stderr, proc.stderr[:300]
     assert sum(line.startswith("# ") and line.endswith(": new") for line in proc.stdout.splitlines()) == 200
     lines = [line for line in proc.stdout.splitlines() if line.startswith(shlex.quote(sys.executable) + " ")]
     assert len(lines) == 200
