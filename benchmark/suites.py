@@ -118,11 +118,13 @@ SUITES = {
                        "ppo-noterm", "ppo-ofe-h256", "ppo-h256", "ppo-ofe-u24", "ppo-ofe-u60", "ppo-ofe-u120",
                        "ppo-ofe-aux256", "ppo-ofe-ofelr3e-5", "ppo-ofe-pretrain-norm", "ppo-ofe-actor-obs-ve3"), 2,
                       150_000, window=50_000),
-    # Issue 19: the arms that beat the default PPO (OFE) on both tasks and both seeds at 150k, at the `ppo` suite's
-    # budget and seeds. Raw PPO runs here again (its runs are deterministic: they repeat the `ppo` suite's) so that
-    # the report has its OFE / raw; the default's 300k runs are the `ppo` suite's.
+    # Issue 19: the arms that beat the default PPO (OFE) on both tasks at 150k, at the `ppo` suite's budget and
+    # seeds: the critic alone on z_o and the control on both seeds; 256 OFENet updates a rollout on both seeds of
+    # Hopper and on Walker2d's mean (seed 2 only). Raw PPO runs here again so that the report has its OFE / raw
+    # from one machine (a run repeats itself on one CPU model only); the default's 300k runs are the `ppo` suite's.
     "ppo-arms-300k": Suite("issue 19's arms that beat the default at 150k, beside PPO, Hopper-v4 and Walker2d-v4, 300k",
-                           ("Hopper-v4", "Walker2d-v4"), ("ppo-ofe-actor-obs", "ppo-ofe-obs-obs", "ppo"), 3, 300_000),
+                           ("Hopper-v4", "Walker2d-v4"),
+                           ("ppo-ofe-aux256", "ppo-ofe-actor-obs", "ppo-ofe-obs-obs", "ppo"), 3, 300_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,
