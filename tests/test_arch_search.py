@@ -8,6 +8,7 @@ import sys
 import time
 
 import pytest
+import tyro
 from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script
 
 arch = load_script("arch_search.py")
@@ -25,7 +26,7 @@ def search(tmp_path):
 
 
 def test_tiny_grid_end_to_end(tmp_path, search):
-    proc = search("--workers", "2")
+    proc = search("--workers", "2", "--updates", "40")  # the last --updates counts: 40 of 150, for the fast loop
     out = tmp_path / "out"
     rows = read_csv(out / "scores.csv")
     assert len(rows) == 16 and list(rows[0]) == list(arch.FIELDS)
@@ -144,10 +145,15 @@ def test_a_corrupt_cache_or_a_cut_scores_row_is_redone_and_ranked(tmp_path, sear
 
 @pytest.mark.parametrize("flags,expected", [(["--env-id", "CartPole-v1"], "Box"), (["--updates", "0"], "positive"),
                                             (["--blocks", "resnet", "--layers", "3"], "grid is empty")])
-def test_bad_input(search, flags, expected):
-    proc = search(*flags, check=False)
-    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
-    assert proc.returncode != 0 and "Traceback" not in proc.stderr and len(errors) == 1 and expected in errors[0]
+def test_bad_input(tmp_path, flags, expected):
+    # in-process: the command line's path to main() is tests/test_errors.py's (negative --threads)
+    args = tyro.cli(arch.Args, args=[*TINY, "--cache-dir", str(tmp_path / "cache"), "--output-dir",
+                                     str(tmp_path / "out"), *flags], config=(tyro.conf.FlagCreatePairsOff,))
+    with pytest.raises(SystemExit) as exit_info:
+        arch.main(args)
+    message = str(exit_info.value)
+    assert message.startswith("arch_search.py: error: ") and expected in message and "\n" not in message, message
+    assert not (tmp_path / "out").exists()  # refused before anything was written
 
 
 def test_growing_replay_samples_only_the_first_n_transitions(monkeypatch):

@@ -4,6 +4,7 @@ import copy
 
 import pytest
 import torch
+import tyro
 from conftest import TINY_ARGS, read_csv, read_json, run_script, tensorboard_tags
 
 import ml_sac as ml
@@ -80,7 +81,11 @@ def test_smoke(tmp_path, env_id, flags):
     (["--ml-size", "half"], "--ml-size"), (["--env-id", "Walker2d-v9"], "version `v9` for environment `Walker2d`"),
     (["--env-id", "CartPole-v1"], "Box"), (["--env-kwargs", "{bad"], "JSON"), (["--ml-batch-size", "0"], "positive")])
 def test_bad_input(tmp_path, flags, expected):
-    proc = run_script("ml_sac.py", "--output-dir", tmp_path / "run", *TINY, *flags, check=False)
-    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
-    assert proc.returncode != 0 and "Traceback" not in proc.stderr
-    assert len(errors) == 1 and expected in errors[0], proc.stderr
+    # in-process, as tests/test_errors.py's refusals: the command line's path to main() is its own test there
+    args = tyro.cli(ml.Args, args=[*TINY, "--output-dir", str(tmp_path / "run"), *flags],
+                    config=(tyro.conf.FlagCreatePairsOff,))
+    with pytest.raises(SystemExit) as exit_info:
+        ml.main(args)
+    message = str(exit_info.value)
+    assert message.startswith("ml_sac.py: error: ") and expected in message and "\n" not in message, message
+    assert not (tmp_path / "run").exists()  # refused before anything was built
