@@ -1,8 +1,10 @@
 """What the scripts tell a person: the resume line, evaluate.py's summary, the help of every flag."""
 
+import contextlib
+import io
 import os
 import re
-import subprocess
+import runpy
 import sys
 
 import pytest
@@ -24,13 +26,28 @@ HELP_SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py", "arch_sea
                 "benchmark/run.py", "benchmark/report.py", "benchmark/throughput.py", "benchmark/update_stats.py"]
 
 
+class Utf8Out(io.StringIO):
+    encoding = "utf-8"  # as a UTF-8 terminal or pipe: tyro draws its boxes in UTF-8 only then
+
+
 def help_of(script):
-    """The usage line, and each argument's help as one string (tyro's boxes, wide enough not to wrap the names)."""
-    env = dict(os.environ, COLUMNS="300", PYTHONWARNINGS="ignore")
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, script), "--help"], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    lines = proc.stdout.splitlines()
+    """The usage line, and each argument's help as one string (tyro's boxes, wide enough not to wrap the names).
+
+    In-process: the script's own `__main__` block runs with `--help` (its own tyro config), without the ~3 s of a
+    fresh interpreter importing torch for each script."""
+    out, argv, columns = Utf8Out(), sys.argv, os.environ.get("COLUMNS")
+    sys.argv, os.environ["COLUMNS"] = [script, "--help"], "300"
+    try:
+        with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exit_:
+            runpy.run_path(os.path.join(ROOT, script), run_name="__main__")
+    finally:
+        sys.argv = argv
+        if columns is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = columns
+    assert exit_.value.code in (0, None), f"{script} --help exited {exit_.value.code}"
+    lines = out.getvalue().splitlines()
     arguments = []
     for line in lines:
         if line.startswith("│ ") and line.rstrip().endswith("│"):
