@@ -126,6 +126,11 @@ SUITES = {
                            ("Hopper-v4", "Walker2d-v4"),
                            ("ppo-ofe-aux256", "ppo-ofe-ofelr3e-5", "ppo-ofe-actor-obs", "ppo-ofe-obs-obs", "ppo"), 3,
                            300_000),
+    # Issue 19: the `ppo` suite's HalfCheetah-v4 rows (the default and PPO: the same command lines as `--suite ppo
+    # --envs HalfCheetah-v4`), beside the documented option `--ofe-updates-per-rollout 256`, on one machine: does the
+    # option keep the default's lead where episodes never end in a fall?
+    "ppo-cheetah": Suite("PPO (OFE), its 256-update option and PPO on HalfCheetah-v4, 3 seeds, 300k steps",
+                         ("HalfCheetah-v4",), ("ppo-ofe-aux256", "ppo", "ppo-ofe"), 3, 300_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,
