@@ -6,6 +6,7 @@ import os
 import re
 import runpy
 import sys
+from unittest import mock
 
 import pytest
 from conftest import ROOT, TINY_ARGS, run_script
@@ -35,17 +36,10 @@ def help_of(script):
 
     In-process: the script's own `__main__` block runs with `--help` (its own tyro config), without the ~3 s of a
     fresh interpreter importing torch for each script."""
-    out, argv, columns = Utf8Out(), sys.argv, os.environ.get("COLUMNS")
-    sys.argv, os.environ["COLUMNS"] = [script, "--help"], "300"
-    try:
-        with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exit_:
-            runpy.run_path(os.path.join(ROOT, script), run_name="__main__")
-    finally:
-        sys.argv = argv
-        if columns is None:
-            del os.environ["COLUMNS"]
-        else:
-            os.environ["COLUMNS"] = columns
+    out = Utf8Out()
+    with mock.patch.object(sys, "argv", [script, "--help"]), mock.patch.dict(os.environ, COLUMNS="300"), \
+            contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exit_:
+        runpy.run_path(os.path.join(ROOT, script), run_name="__main__")
     assert exit_.value.code in (0, None), f"{script} --help exited {exit_.value.code}"
     lines = out.getvalue().splitlines()
     arguments = []
