@@ -127,7 +127,8 @@ class Args:
     """passes of the value loss over each rollout, the first of the --update-epochs passes (None: all of them,
     as in the release)"""
     ofe_updates_per_rollout: int | None = None
-    """auxiliary updates after each rollout, before PPO's epochs (None: --horizon, as in the release)"""
+    """auxiliary updates after each rollout, before PPO's epochs (None: --horizon, as in the release); 256 is the
+    README's documented option: the features drift less and PPO (OFE) matched PPO on Hopper and Walker2d at 300k"""
     ofe_pretrain_normalized: bool = False
     """fit the normaliser to the random phase's observations, then pre-train the OFENet on normalised ones (the
     release pre-trains on raw observations and then feeds normalised ones)"""
