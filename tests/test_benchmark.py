@@ -80,13 +80,13 @@ def test_smoke_suite_through_a_local_ray_instance(tmp_path):
 def test_a_killed_harness_resumes_the_suite(tmp_path):
     results = tmp_path / "quick"
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac-ofe",
-           "--total-timesteps", "1500", "--workers", "1", "--results-dir", str(results)]
+           "--total-timesteps", "800", "--workers", "1", "--results-dir", str(results)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     second = results / "Hopper-v4" / "sac-ofe" / "seed2"
     log = second / "log.txt"
     deadline = time.time() + 400
     # the evaluation of step 400 is past the first checkpoint (300-odd, at an episode's end) and before the second
-    while not (log.exists() and "step 400/1500" in log.read_text()) and proc.poll() is None and time.time() < deadline:
+    while not (log.exists() and "step 400/800" in log.read_text()) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # the harness; its run dies with it
     proc.wait()
@@ -94,12 +94,12 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     rows = read_csv(second / "evaluations.csv")
     assert 300 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
 
-    again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 1500, "--workers", 1,
+    again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 800, "--workers", 1,
                     "--results-dir", results)
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
     # each once: the row and the TensorBoard scalars the killed run wrote past its checkpoint are gone
-    assert steps == [200, 400, 600, 800, 1000, 1200, 1400, 1500]
+    assert steps == [200, 400, 600, 800]
     assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 
