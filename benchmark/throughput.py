@@ -58,10 +58,16 @@ class Args:
     horizon: int = 2048
     """PPO's rollout length for its timings"""
     quick: bool = False
-    """256 steps (a random phase of one pre-training minibatch), one repeat, one thread, eager only: checks that
-    every config runs (CI)"""
+    """64 steps and minibatches of 64 (a random phase of one minibatch), one repeat, one thread, eager only: checks
+    that every config runs (CI); its SPS are not the main table's"""
     output: str = "benchmark/results/throughput"
     """folder of throughput.json and throughput.csv"""
+
+
+QUICK_FLAGS = {"sac_ofe.py": ["--batch-size", "64", "--ofe-batch-size", "64"],
+               "td3_ofe.py": ["--batch-size", "64", "--ofe-batch-size", "64"],
+               "ml_sac.py": ["--batch-size", "64", "--ml-batch-size", "64"],
+               "ppo_ofe.py": ["--minibatch-size", "64", "--ofe-batch-size", "64"]}
 
 
 def run_child(cmd: list, env: dict, cwd: str) -> tuple:
@@ -170,13 +176,15 @@ def table(results: dict, reference: str | None) -> str:
 
 def main(args: Args) -> int:
     if args.quick:
-        args.steps, args.repeats, args.compile, args.horizon, args.threads = 256, 1, False, 200, 1
+        args.steps, args.repeats, args.compile, args.horizon, args.threads = 64, 1, False, 64, 1
         args.scaling = False
     if args.threads < 1:  # each run's OMP_NUM_THREADS and --threads: a count, not a default
         raise SystemExit(f"throughput.py: error: --threads must be positive, not {args.threads}")
     if args.cleanrl_dir and not os.path.exists(os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")):
         raise SystemExit(f"throughput.py: error: no cleanrl/sac_continuous_action.py in {args.cleanrl_dir}")
     configs = scaling_configs(args) if args.scaling else main_configs(args)
+    for cfg in configs if args.quick else ():  # minibatches the 64 random steps hold
+        cfg["flags"] = cfg["flags"] + QUICK_FLAGS.get(cfg["script"], [])
     results = {cfg["name"]: {"sps": [], "peak_mib": [], "config": cfg} for cfg in configs}
     t0 = time.time()
     for repeat in range(args.repeats):  # interleaved: every config once per round
