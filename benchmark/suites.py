@@ -96,8 +96,8 @@ class Suite:
 
 SUITES = {
     "smoke": Suite("every script and a few flags on Hopper-v4, tiny budgets: a minute or two",
-                   ("Hopper-v4",), ("sac-ofe", "sac", "sac-no-bn", "td3-ofe", "ppo-ofe", "ml-sac-third"), 2, 600,
-                   window=400, script_flags=SMOKE_FLAGS, checkpoint_frequency=300),
+                   ("Hopper-v4",), ("sac-ofe", "sac", "sac-no-bn", "td3-ofe", "ppo-ofe", "ml-sac-third"), 2, 400,
+                   window=200, script_flags=SMOKE_FLAGS, checkpoint_frequency=300),
     "quick": Suite("SAC (OFE) against SAC on HalfCheetah-v4 and Hopper-v4, 30k steps: about an hour on 2 cores",
                    ("HalfCheetah-v4", "Hopper-v4"), ("sac-ofe", "sac"), 3, 30_000, window=10_000,
                    flags=("--learning-starts", "5000", "--ofe-pretrain-steps", "5000", "--eval-frequency", "2500"),

@@ -37,7 +37,7 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
     for method, seed in plan:
         run_dir = results / "Hopper-v4" / method / f"seed{seed}"
         rows = read_csv(run_dir / "evaluations.csv")
-        assert [int(r["global_step"]) for r in rows] == [200, 400, 600], (method, seed)
+        assert [int(r["global_step"]) for r in rows] == [200, 400], (method, seed)
         assert read_json(run_dir / "config.json")["args"]["exp_name"] == method.replace("-", "_")
         if not kept:  # a finished run keeps no checkpoint
             assert not (run_dir / "checkpoint.pt").exists(), (method, seed)
@@ -46,10 +46,10 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
     summary = pd.read_csv(results / "report.csv")
     assert len(summary) == len(methods) and set(summary["seeds"]) == {2}
     label = suites.METHODS[methods[0]].label
-    assert f"| Hopper-v4 | {label} | 2 | 600 |" in (results / "report.md").read_text()
+    assert f"| Hopper-v4 | {label} | 2 | 400 |" in (results / "report.md").read_text()
     assert (results / "curves.png").stat().st_size > 10_000
     long = pd.read_csv(results / "evaluations_long.csv")
-    assert len(long) == 3 * len(plan) and set(long["method"]) == {suites.METHODS[m].label for m in methods}
+    assert len(long) == 2 * len(plan) and set(long["method"]) == {suites.METHODS[m].label for m in methods}
     iqm = pd.read_csv(results / "aggregates.csv").query("measure == 'IQM'")
     assert set(iqm["method"]) == set(long["method"]) and (results / "profile.png").exists()
 
@@ -112,7 +112,7 @@ def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
                    "--results-dir", results, check=False)
     assert proc.returncode == 1
     assert "1 of 2 runs failed" in proc.stderr and "Discrete action space" in proc.stderr
-    assert len(read_csv(results / "Hopper-v4" / "sac" / "seed1" / "evaluations.csv")) == 3
+    assert len(read_csv(results / "Hopper-v4" / "sac" / "seed1" / "evaluations.csv")) == 2
     failures = read_json(results / "summary.json")["failures"]
     assert list(failures) == ["CartPole-v1/sac/seed1"] and "Box" in failures["CartPole-v1/sac/seed1"]["log_tail"]
     # a later invocation that runs something else keeps the failure on record beside its own (empty) list

@@ -51,9 +51,9 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     harness(*flags, "--results-dir", done)
     run_dir = done / "Hopper-v4" / "ppo" / "seed1"
     summary = read_json(run_dir / "run_summary.json")
-    assert summary["seconds"] > 0 and summary["steps"] == 600
+    assert summary["seconds"] > 0 and summary["steps"] == 400
     kl = summary["scalars"]["losses/approx_kl"]
-    assert kl["last_step"] == 600 and kl["points"] == 3 and kl["mean"] > 0  # one point per rollout of 200 steps
+    assert kl["last_step"] == 400 and kl["points"] == 2 and kl["mean"] > 0  # one point per rollout of 200 steps
 
     # what a clone of the repository holds: the stored files alone, elsewhere on disk
     clone = tmp_path / "clone"
@@ -69,10 +69,10 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     assert "1 finished already, 0 to run" in again.stdout and "start:" not in again.stdout
     assert len(pd.read_csv(clone / "report.csv")) == 1
     # the update statistics come from run_summary.json where the events are not kept
-    stats = update_stats.main(update_stats.Args(str(clone), out=str(tmp_path / "stats.csv"), window=400))
+    stats = update_stats.main(update_stats.Args(str(clone), out=str(tmp_path / "stats.csv"), window=200))
     assert stats[0]["approx_kl_mean"] == kl["mean"]
-    curve = pd.read_csv(run_dir / "evaluations.csv")  # the score: the mean step score past step 600 - 400
-    assert stats[0]["score"] == curve["return_mean"].iloc[1:].mean() and stats[0]["last_step"] == 600
+    curve = pd.read_csv(run_dir / "evaluations.csv")  # the score: the mean step score past step 400 - 200
+    assert stats[0]["score"] == curve["return_mean"].iloc[1:].mean() and stats[0]["last_step"] == 400
 
     # a suite whose command for the run has changed runs it again
     meta = read_json(clone / "Hopper-v4" / "ppo" / "seed1" / "run.json")
