@@ -15,6 +15,11 @@ from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_scri
 
 import run_utils as ru
 
+# Episodes of a dozen frames: filming renders each frame in software here (about 0.3 s a 480 x 480 frame beside two
+# trainings), where a tiny run's policy stays up for 50-100 steps; a time limit (gym.make's, passed through
+# --env-kwargs and saved with the run, so evaluate.py's episodes have it too) ends them at 12
+SHORT_EPISODES = ("--env-kwargs", '{"max_episode_steps": 12}')
+
 SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"]
 VARIANTS = [(s, ()) for s in SCRIPTS] + [("sac_ofe.py", ("--no-ofe",)), ("ppo_ofe.py", ("--no-ofe",)),
                                          ("ppo_ofe.py", ("--ofe-standardize",))]
@@ -130,7 +135,7 @@ def test_training_films_each_evaluation_and_evaluate_films_its_episodes(tmp_path
         pytest.fail(f"no video here: {ru.video_backend()}")
     run_dir = tmp_path / "run"
     run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--eval-episodes", "1",
-               "--capture-video")
+               "--capture-video", *SHORT_EPISODES)
     rows = read_csv(run_dir / "evaluations.csv")
     assert sorted(os.listdir(run_dir / "videos")) == sorted(f"step{r['global_step']}.mp4" for r in rows)
     for r in rows:  # the evaluation's one episode: a frame after the reset and one a step
@@ -271,7 +276,7 @@ def test_one_episode_is_one_episode_and_the_video_is_named(tmp_path):
     if ru.video_backend():
         pytest.fail(f"no headless rendering here: {ru.video_backend()}")
     run_dir = tmp_path / "run"
-    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--no-ofe")
+    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--no-ofe", *SHORT_EPISODES)
     proc = run_script("evaluate.py", run_dir, "--episodes", "1", "--capture-video")
     lines = proc.stdout.splitlines()
     assert any(" 1 episode (deterministic): return " in line for line in lines)
