@@ -22,8 +22,9 @@ SCRIPTS = {
     "td3_ofe.py": (("losses/qf_loss", "losses/actor_loss"), [400, 300]),
     "ppo_ofe.py": (("losses/policy_loss", "losses/value_loss", "losses/approx_kl"), [64, 64]),
 }
+# the v5 tasks with an OFENet (whose sizes follow the task; without one, the run is v4's raw run on other arrays)
 CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS] + [
-    (script, env_id, name) for script in SCRIPTS for env_id in ("Hopper-v5", "Ant-v5") for name in ("ofe", "raw")]
+    (script, env_id, "ofe") for script in SCRIPTS for env_id in ("Hopper-v5", "Ant-v5")]
 # the fast loop (-m "not slow") keeps one run of each script, OFENet on Hopper-v4 (tests/conftest.py holds it)
 CASES = [case if case[1:] == ("Hopper-v4", "ofe") else pytest.param(*case, marks=pytest.mark.slow) for case in CASES]
 
@@ -66,25 +67,16 @@ def test_smoke(tmp_path, script, env_id, name):
         assert tag in tags, tag
     assert ("losses/aux_loss" in tags) == (name not in ("raw", "same-params", "no-aux"))
     assert [step for step, _ in tags["charts/step_score"]] == [150, 300]
+    assert len(tags["charts/episodic_return"]) >= 2  # the training episodes (a tiny run falls within 300 steps)
 
     model = torch.load(out / "model.pt", weights_only=True)
     assert set(model) >= {"args", "feats", "actor"}
+    if name == "mlp":  # a block, depth and activation not the defaults: the rebuilt agent must take them from model.pt
+        check_model_pt_acts_as_the_last_evaluation(out, script)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_episodic_return_is_logged(tmp_path, script):
-    out = tmp_path / "run"
-    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS[script])
-    assert len(tensorboard_tags(str(out))["charts/episodic_return"]) >= 2
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_model_pt_evaluates_the_policy_later(tmp_path, script):
+def check_model_pt_acts_as_the_last_evaluation(out, script):
     """model.pt holds what it takes to act: rebuild the agent from it and step the task."""
-    out = tmp_path / "run"
-    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS[script])
     m = load_script(script)
     model = torch.load(out / "model.pt", weights_only=True)
     args = m.Args(**{k: tuple(v) if isinstance(v, list) else v for k, v in model["args"].items()})
