@@ -117,7 +117,7 @@ def test_aux_loss_explains_most_of_the_target_variance(random_transitions):
     opt = torch.optim.Adam(net.parameters(), lr=3e-4)
     with torch.no_grad():
         first = net.aux_loss(obs[test], act[test], next_obs[test]).item()
-    for _ in range(2000):
+    for _ in range(1000):  # below 10% from about 500 on (0.093 at 500, 0.076 at 1000, 0.070 at 2000)
         idx = torch.randint(5000, (256,))
         net.train()
         loss = net.aux_loss(obs[train][idx], act[train][idx], next_obs[train][idx])
