@@ -46,7 +46,7 @@ def test_tiny_grid_end_to_end(tmp_path, search):
 
 @pytest.mark.slow
 def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, search):
-    search()
+    search("--seeds", "1", "--updates", "40")  # any grid's best.json: 8 short runs
     best = read_json(tmp_path / "out" / "best.json")
     for script in ("sac_ofe.py", "td3_ofe.py"):
         run_dir = tmp_path / script
