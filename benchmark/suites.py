@@ -71,12 +71,13 @@ OFE_DEPTH = {"Hopper": 6, "Walker2d": 6, "HalfCheetah": 8, "Ant": 6, "Humanoid":
 # The paper's Ant observation is 111-d, contact forces included: Ant-v4 gives it with this option.
 ENV_FLAGS = {"Ant-v4": ("--env-kwargs", '{"use_contact_forces": true}')}
 
-# Tiny budgets for the smoke suite: every phase of every script in seconds.
+# Tiny budgets for the smoke suite: every phase of every script in seconds. 400 steps, a checkpoint from step 250 on
+# (at an episode's end, PPO's at its rollout's end at 300) that the run removes when it finishes at 400.
 _TINY = ("--learning-starts", "200", "--ofe-pretrain-steps", "50", "--eval-frequency", "200", "--eval-episodes", "2")
 SMOKE_FLAGS = {
     "sac_ofe.py": _TINY + ("--batch-size", "64", "--ofe-batch-size", "64"),
     "td3_ofe.py": _TINY + ("--batch-size", "64", "--ofe-batch-size", "64"),
-    "ppo_ofe.py": _TINY + ("--horizon", "200", "--minibatch-size", "64", "--update-epochs", "2"),
+    "ppo_ofe.py": _TINY + ("--horizon", "100", "--minibatch-size", "50", "--update-epochs", "2"),
     "ml_sac.py": tuple(f.replace("--ofe-", "--ml-") for f in _TINY) + ("--batch-size", "64", "--ml-batch-size", "64"),
 }
 
@@ -97,7 +98,7 @@ class Suite:
 SUITES = {
     "smoke": Suite("every script and a few flags on Hopper-v4, tiny budgets: a minute or two",
                    ("Hopper-v4",), ("sac-ofe", "sac", "sac-no-bn", "td3-ofe", "ppo-ofe", "ml-sac-third"), 2, 400,
-                   window=200, script_flags=SMOKE_FLAGS, checkpoint_frequency=300),
+                   window=200, script_flags=SMOKE_FLAGS, checkpoint_frequency=250),
     "quick": Suite("SAC (OFE) against SAC on HalfCheetah-v4 and Hopper-v4, 30k steps: about an hour on 2 cores",
                    ("HalfCheetah-v4", "Hopper-v4"), ("sac-ofe", "sac"), 3, 30_000, window=10_000,
                    flags=("--learning-starts", "5000", "--ofe-pretrain-steps", "5000", "--eval-frequency", "2500"),

@@ -58,8 +58,8 @@ class Args:
     horizon: int = 2048
     """PPO's rollout length for its timings"""
     quick: bool = False
-    """64 steps and minibatches of 64 (a random phase of one minibatch), one repeat, one thread, eager only: checks
-    that every config runs (CI); its SPS are not the main table's"""
+    """64 steps and minibatches of 64 (the off-policy scripts' random phase: one minibatch), one repeat, one thread,
+    eager only: checks that every config runs (CI); its SPS are not the main table's"""
     output: str = "benchmark/results/throughput"
     """folder of throughput.json and throughput.csv"""
 

@@ -39,10 +39,8 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
         rows = read_csv(run_dir / "evaluations.csv")
         assert [int(r["global_step"]) for r in rows] == [200, 400], (method, seed)
         assert read_json(run_dir / "config.json")["args"]["exp_name"] == method.replace("-", "_")
-        if not kept:  # a finished run keeps no checkpoint
-            assert not (run_dir / "checkpoint.pt").exists(), (method, seed)
-    if kept:  # SAC (OFE) checkpoints every 300 steps, so it has one to keep
-        assert (results / "Hopper-v4" / "sac-ofe" / "seed1" / "checkpoint.pt").exists()
+        # every run writes one (at its first episode or rollout end from step 250 on); a finished run removes it
+        assert (run_dir / "checkpoint.pt").exists() == kept, (method, seed)
     summary = pd.read_csv(results / "report.csv")
     assert len(summary) == len(methods) and set(summary["seeds"]) == {2}
     label = suites.METHODS[methods[0]].label
@@ -80,26 +78,26 @@ def test_smoke_suite_through_a_local_ray_instance(tmp_path):
 def test_a_killed_harness_resumes_the_suite(tmp_path):
     results = tmp_path / "quick"
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac-ofe",
-           "--total-timesteps", "800", "--workers", "1", "--results-dir", str(results)]
+           "--total-timesteps", "900", "--workers", "1", "--results-dir", str(results)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     second = results / "Hopper-v4" / "sac-ofe" / "seed2"
     log = second / "log.txt"
     deadline = time.time() + 400
-    # the evaluation of step 400 is past the first checkpoint (300-odd, at an episode's end) and before the second
-    while not (log.exists() and "step 400/800" in log.read_text()) and proc.poll() is None and time.time() < deadline:
+    # the evaluation of step 400 is past the first checkpoint (250-odd, at an episode's end) and before the second
+    while not (log.exists() and "step 400/900" in log.read_text()) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # the harness; its run dies with it
     proc.wait()
     checkpoint = torch.load(second / "checkpoint.pt", weights_only=False)["step"]
     rows = read_csv(second / "evaluations.csv")
-    assert 300 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
+    assert 250 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
 
-    again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 800, "--workers", 1,
+    again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 900, "--workers", 1,
                     "--results-dir", results)
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
     # each once: the row and the TensorBoard scalars the killed run wrote past its checkpoint are gone
-    assert steps == [200, 400, 600, 800]
+    assert steps == [200, 400, 600, 800, 900]  # the last off the grid: the final evaluation
     assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 

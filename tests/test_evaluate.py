@@ -15,10 +15,11 @@ from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_scri
 
 import run_utils as ru
 
-# Episodes of a dozen frames: filming renders each frame in software here (about 0.3 s a 480 x 480 frame beside two
-# trainings), where a tiny run's policy stays up for 50-100 steps; a time limit (gym.make's, passed through
-# --env-kwargs and saved with the run, so evaluate.py's episodes have it too) ends them at 12
-SHORT_EPISODES = ("--env-kwargs", '{"max_episode_steps": 12}')
+# Short episodes: filming renders each frame in software here (about 0.3 s a 480 x 480 frame beside two trainings),
+# and a tiny run's policy stays up for 50-300 steps. Hopper that tips past 0.02 rad (the task's bound: 0.2) falls in
+# about 30 steps, and a time limit of 40 ends the episodes that do not fall: the films hold episodes of both ends, at
+# different lengths (31 and 40 on the tiny PPO (OFE) run). Saved with the run, so evaluate.py's episodes have it too.
+SHORT_EPISODES = ("--env-kwargs", '{"healthy_angle_range": [-0.02, 0.02], "max_episode_steps": 40}')
 
 SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"]
 VARIANTS = [(s, ()) for s in SCRIPTS] + [("sac_ofe.py", ("--no-ofe",)), ("ppo_ofe.py", ("--no-ofe",)),

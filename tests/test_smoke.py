@@ -67,7 +67,8 @@ def test_smoke(tmp_path, script, env_id, name):
         assert tag in tags, tag
     assert ("losses/aux_loss" in tags) == (name not in ("raw", "same-params", "no-aux"))
     assert [step for step, _ in tags["charts/step_score"]] == [150, 300]
-    assert len(tags["charts/episodic_return"]) >= 2  # the training episodes (a tiny run falls within 300 steps)
+    if env_id.startswith("Hopper"):  # the training episodes (a tiny run's Hopper falls within 300 steps; Ant may not)
+        assert len(tags["charts/episodic_return"]) >= 2
 
     model = torch.load(out / "model.pt", weights_only=True)
     assert set(model) >= {"args", "feats", "actor"}

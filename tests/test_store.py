@@ -53,7 +53,7 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     summary = read_json(run_dir / "run_summary.json")
     assert summary["seconds"] > 0 and summary["steps"] == 400
     kl = summary["scalars"]["losses/approx_kl"]
-    assert kl["last_step"] == 400 and kl["points"] == 2 and kl["mean"] > 0  # one point per rollout of 200 steps
+    assert kl["last_step"] == 400 and kl["points"] == 4 and kl["mean"] > 0  # one point per rollout of 100 steps
 
     # what a clone of the repository holds: the stored files alone, elsewhere on disk
     clone = tmp_path / "clone"
