@@ -388,6 +388,10 @@ def parse(argv: list) -> Args:
 if __name__ == "__main__":
     try:
         sys.exit(main(parse(sys.argv[1:])))
+    except KeyboardInterrupt:  # Ctrl-C: launch.py has stopped the runs; the finished ones and checkpoints stay
+        print("run.py: interrupted: the runs under way were stopped; the same command runs what is left, resuming each "
+              "unfinished run from its last checkpoint", file=sys.stderr)
+        sys.exit(130)
     except BrokenPipeError:  # the plan piped into `head`: what it printed is what was asked for
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more
         sys.exit(1)

@@ -103,6 +103,20 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
 
 
 @pytest.mark.slow
+def test_ctrl_c_stops_the_harness_and_its_runs_in_one_line(tmp_path):
+    cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac",
+           "--seeds", "1", "--results-dir", str(tmp_path)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stdout:
+        if "start: Hopper-v4/sac/seed1" in line:
+            break
+    proc.send_signal(signal.SIGINT)  # what Ctrl-C sends the harness (its runs get SIGTERM from it)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith("run.py: interrupted: ") and "same command" in err
+
+
+@pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
     # a task that exists, with discrete actions, which the script refuses when its run starts
