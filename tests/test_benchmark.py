@@ -106,7 +106,9 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
 def test_ctrl_c_stops_the_harness_and_its_runs_in_one_line(tmp_path):
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac",
            "--seeds", "1", "--results-dir", str(tmp_path)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT as a terminal leaves it (pytest-xdist's workers ignore it, and a child inherits that)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     for line in proc.stdout:
         if "start: Hopper-v4/sac/seed1" in line:
             break
