@@ -11,11 +11,13 @@ grid is 60 architectures: MLP of 1-4 layers, ResNet and DenseNet of 2-8, times f
     python sac_ofe.py $(python -c "import json; print(*json.load(open('runs/arch_search/best.json'))['flags'])")
 """
 
+import contextlib
 import csv
 import hashlib
 import json
 import multiprocessing
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -268,6 +270,12 @@ def load_data(path: str, threads: int):
         DATA.update({k: torch.from_numpy(f[k]) for k in f.files if k != "target_dim"}, target_dim=int(f["target_dim"]))
 
 
+def pool_worker(path: str, threads: int):
+    """A pool worker's start: Ctrl-C reaches the whole process group, and only the main process answers it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    load_data(path, threads)
+
+
 @torch.no_grad()
 def mean_loss(net: OFENet, split: str, chunk: int = 8192) -> float:
     """The auxiliary loss over a whole set, in eval() mode (running statistics), as the agent would see it."""
@@ -465,20 +473,18 @@ def main(args: Args) -> str:
     t0, finished = time.time(), 0
     if args.workers == 1:
         load_data(data_path, args.threads)
-        results = map(train_one, work)
-    else:
-        pool = multiprocessing.get_context("spawn").Pool(args.workers, load_data, (data_path, args.threads))
+        pool, results = contextlib.nullcontext(), map(train_one, work)
+    else:  # leaving `with pool` ends the workers, also on Ctrl-C (which the workers leave to this process)
+        pool = multiprocessing.get_context("spawn").Pool(args.workers, pool_worker, (data_path, args.threads))
         results = pool.imap_unordered(train_one, work)
-    for row in results:
-        ru.append_csv_row(scores_path, FIELDS, row)  # as each run ends: a killed search resumes where it stopped
-        finished += 1
-        eta = (time.time() - t0) / finished * (len(todo) - finished)
-        print(f"[{len(jobs) - len(todo) + finished}/{len(jobs)}] {row['block']} {row['layers']} {row['activation']} "
-              f"seed {row['seed']}: test loss {row['test_loss']:.4g} ({row['seconds']:.0f} s) | "
-              f"ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}", flush=True)
-    if args.workers > 1:
-        pool.close()
-        pool.join()
+    with pool:
+        for row in results:
+            ru.append_csv_row(scores_path, FIELDS, row)  # as each run ends: a killed search resumes where it stopped
+            finished += 1
+            eta = (time.time() - t0) / finished * (len(todo) - finished)
+            print(f"[{len(jobs) - len(todo) + finished}/{len(jobs)}] {row['block']} {row['layers']} "
+                  f"{row['activation']} seed {row['seed']}: test loss {row['test_loss']:.4g} "
+                  f"({row['seconds']:.0f} s) | ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}", flush=True)
 
     wanted = set(jobs)
     ranking = rank([r for r in read_scores(scores_path) if tuple(r[k] for k in KEY) in wanted])

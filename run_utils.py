@@ -37,7 +37,8 @@ def fail(message: str):
 
 
 def one_line_errors(main):
-    """Decorate a script's main: a refusal anywhere in the run becomes '<script>: error: <message>'."""
+    """Decorate a script's main: a refusal anywhere in the run becomes '<script>: error: <message>' (status 1), Ctrl-C
+    '<script>: interrupted' with what is kept to go on from (status 130)."""
     prog = os.path.basename(inspect.getfile(main))
 
     @functools.wraps(main)
@@ -46,6 +47,9 @@ def one_line_errors(main):
             return main(*args, **kwargs)
         except Refusal as e:
             raise SystemExit(f"{prog}: error: {e}") from None
+        except KeyboardInterrupt:  # Ctrl-C: what the run keeps, in one line, and the shell's status for SIGINT
+            print(f"{prog}: interrupted{interrupted_runs()}", file=sys.stderr, flush=True)
+            raise SystemExit(130) from None
         finally:  # the run is over, however it ended: its directory is free (an in-process caller may go on)
             for run_dir in list(_held_locks):
                 release_run_lock(run_dir)
@@ -473,6 +477,19 @@ class EvaluationLog:
 
 
 _held_locks = {}  # run directory -> an open descriptor of it, locked, for the life of this process's training
+
+
+def interrupted_runs() -> str:
+    """What an interrupted process leaves in each directory it holds: a checkpoint (a training's) or the scores
+    (arch_search.py's) that the same command goes on from, or neither."""
+    said = []
+    for run_dir in _held_locks:
+        kept = [p for p in (os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "scores.csv"))
+                if os.path.exists(p)]
+        said.append(f"no checkpoint was written to {run_dir}" if not kept else
+                    f"{kept[0]} is kept: the same command" + (" with --resume" if kept[0].endswith(".pt") else "")
+                    + " goes on from it")
+    return "".join("; " + s for s in said)
 
 
 def hold_run_lock(run_dir: str):

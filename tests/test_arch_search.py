@@ -26,16 +26,17 @@ def search(tmp_path):
 
 
 def test_tiny_grid_end_to_end(tmp_path, search):
-    proc = search("--workers", "2", "--updates", "40")  # the last --updates counts: 40 of 150, for the fast loop
+    # the last of a flag counts: 8 runs of 40 updates (2 blocks x 2 activations x 2 seeds), for the fast loop
+    proc = search("--workers", "2", "--updates", "40", "--layers", "2")
     out = tmp_path / "out"
     rows = read_csv(out / "scores.csv")
-    assert len(rows) == 16 and list(rows[0]) == list(arch.FIELDS)
+    assert len(rows) == 8 and list(rows[0]) == list(arch.FIELDS)
     assert {(r["block"], r["layers"], r["activation"], r["seed"]) for r in rows} == {
-        (b, str(n), a, str(s)) for b in ("mlp", "densenet") for n in (2, 4) for a in ("swish", "tanh") for s in (1, 2)}
+        (b, "2", a, str(s)) for b in ("mlp", "densenet") for a in ("swish", "tanh") for s in (1, 2)}
     assert all(float(r["test_loss"]) > 0 and int(r["parameters"]) > 0 for r in rows)
     ranking = read_csv(out / "ranking.csv")
     scores = [float(r["score_mean"]) for r in ranking]
-    assert len(ranking) == 8 and scores == sorted(scores)
+    assert len(ranking) == 4 and scores == sorted(scores)
     best = read_json(out / "best.json")
     assert best["flags"] == ["--ofe-block", best["block"], "--ofe-layers", str(best["layers"]),
                              "--ofe-activation", best["activation"]]
@@ -77,6 +78,27 @@ def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
     keys = [(r["block"], r["layers"], r["activation"], r["seed"]) for r in after]
     assert len(after) == 16 and len(set(keys)) == 16  # each run once
     assert after[:len(before)] == before  # what was done is kept, not trained again
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_a_search_and_its_workers_in_one_line(tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *TINY, "--workers", "2", "--cache-dir",
+           str(tmp_path / "cache"), "--output-dir", str(out)]
+    # a terminal's Ctrl-C reaches the whole process group, the pool's workers too (SIGINT's default disposition,
+    # which pytest-xdist's workers do not leave to their children)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONWARNINGS="ignore"),
+                            preexec_fn=lambda: (os.setpgrp(), signal.signal(signal.SIGINT, signal.SIG_DFL)))
+    for line in proc.stdout:
+        if line.startswith("[1/16]"):
+            break
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    said = (f"arch_search.py: interrupted; {os.path.realpath(out / 'scores.csv')} is kept: the same command goes on "
+            "from it")
+    assert [line for line in err.splitlines() if "interrupted" in line] == [said]
 
 
 # Another value of each flag, valid on its own; those in SCORED change a run's score, the others only the grid or

@@ -5,23 +5,26 @@ import shutil
 
 import pytest
 import torch
-import torch._dynamo.utils
-import torch._inductor.cpp_builder
 from conftest import load_script
 
 pytestmark = pytest.mark.slow  # a first compilation takes minutes on a loaded CPU
 
-# Inductor's CPU code needs a C++ compiler: where there is one, ru.compiled must compile, not fall back to eager
-HAS_COMPILER = shutil.which(torch._inductor.cpp_builder.get_cpp_compiler()) is not None
 
-
+# torch._dynamo and Inductor are imported when a test here runs, not when the fast loop collects this file (~3 s)
 def compiled_frames():
+    import torch._dynamo.utils
     return torch._dynamo.utils.counters["frames"]["ok"]
+
+
+def has_compiler():
+    """Inductor's CPU code needs a C++ compiler: where there is one, ru.compiled must compile, not fall back."""
+    import torch._inductor.cpp_builder
+    return shutil.which(torch._inductor.cpp_builder.get_cpp_compiler()) is not None
 
 
 def check_compilation(frames_before, capsys, functions):
     fallbacks = capsys.readouterr().err.count("torch.compile failed")
-    if HAS_COMPILER:
+    if has_compiler():
         assert fallbacks == 0 and compiled_frames() > frames_before, "compiled and eager runs compared eager to eager"
     else:  # the fallback says so, once for each compiled function
         assert fallbacks == functions

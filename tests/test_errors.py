@@ -44,7 +44,9 @@ def test_bad_input_is_one_clear_line(tmp_path, script, case):
     assert not (tmp_path / "run").exists()  # refused before anything was built
 
 
-@pytest.mark.parametrize("script", SCRIPTS + ["ml_sac.py"])
+# a fresh interpreter per script (~4 s each): the fast loop checks one, the whole suite all four
+@pytest.mark.parametrize("script", [s if s == "sac_ofe.py" else pytest.param(s, marks=pytest.mark.slow)
+                                    for s in SCRIPTS + ["ml_sac.py"]])
 def test_the_command_line_shows_the_line_and_exits_non_zero(tmp_path, script):
     proc = run_script(script, "--output-dir", tmp_path / "run", *TINY_ARGS[script], "--env-id", "Hoper-v4",
                       check=False)
