@@ -112,7 +112,7 @@ def measure_script(cfg: dict, args: Args) -> tuple:
 def measure_cleanrl(cfg: dict, args: Args) -> tuple:
     """SPS of CleanRL's SAC during learning, from two of its cumulative SPS prints, and its peak MiB."""
     script = os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")
-    start, steps = 5000, cfg["steps"]
+    start, steps = 5000, max(cfg["steps"], 600)  # CleanRL prints every 100 steps: --quick's 64 would give 2 prints
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, script, "--env-id", cfg["env_id"], "--total-timesteps", str(start + steps + 200),
                "--learning-starts", str(start)] + ([] if args.cuda else ["--no-cuda"])
@@ -121,7 +121,7 @@ def measure_cleanrl(cfg: dict, args: Args) -> tuple:
         code, peak, output = run_child(cmd, env, tmp)
         # CleanRL prints int(global_step / elapsed) every 100 steps after learning_starts (5100, 5200, ...)
         sps = [int(m) for m in re.findall(r"^SPS: (\d+)", output, re.M)]
-        if len(sps) < 10:
+        if len(sps) < 6:
             raise RuntimeError(f"CleanRL printed {len(sps)} SPS lines (exit {code}):\n{output[-1500:]}")
         at = [start + 100 * (i + 1) for i in range(len(sps))]
         i, j = 3, len(sps) - 1  # skip the first prints: warm-up of the first updates
@@ -183,8 +183,9 @@ def main(args: Args) -> int:
     if args.cleanrl_dir and not os.path.exists(os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")):
         raise SystemExit(f"throughput.py: error: no cleanrl/sac_continuous_action.py in {args.cleanrl_dir}")
     configs = scaling_configs(args) if args.scaling else main_configs(args)
-    for cfg in configs if args.quick else ():  # minibatches the 64 random steps hold
-        cfg["flags"] = cfg["flags"] + QUICK_FLAGS.get(cfg["script"], [])
+    if args.quick:  # minibatches the 64 random steps hold
+        for cfg in configs:
+            cfg["flags"] = cfg["flags"] + QUICK_FLAGS.get(cfg["script"], [])
     results = {cfg["name"]: {"sps": [], "peak_mib": [], "config": cfg} for cfg in configs}
     t0 = time.time()
     for repeat in range(args.repeats):  # interleaved: every config once per round

@@ -349,6 +349,27 @@ def test_throughput_quick_mode_times_every_script(tmp_path):
     assert "| sac_ofe.py OFE |" in (tmp_path / "throughput.md").read_text()
 
 
+# CleanRL's sac_continuous_action.py as throughput.py reads it: "SPS: int(global_step / elapsed)" every 100 steps
+# once learning has started; this one takes 1 ms a random step and 20 ms a learning step (50 SPS while learning)
+FAKE_CLEANRL = """
+import sys
+total, start = (int(sys.argv[sys.argv.index(flag) + 1]) for flag in ("--total-timesteps", "--learning-starts"))
+for step in range(start + 100, total, 100):
+    print(f"SPS: {int(step / (start * 0.001 + (step - start) * 0.02))}")
+"""
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_cleanrls_learning_sps_comes_from_its_prints(tmp_path, quick):
+    import throughput
+    (tmp_path / "cleanrl").mkdir()
+    (tmp_path / "cleanrl" / "sac_continuous_action.py").write_text(FAKE_CLEANRL)
+    args = throughput.Args(cleanrl_dir=str(tmp_path), quick=quick)
+    steps = 64 if quick else args.steps  # what --quick sets
+    sps, _ = throughput.measure_cleanrl({"env_id": "Hopper-v4", "steps": steps}, args)
+    assert sps == pytest.approx(50, rel=0.01)
+
+
 @pytest.mark.slow
 def test_the_plan_refuses_what_cannot_run(tmp_path):
     """Bad input to the harness: one line and a non-zero exit, before any run is planned or started."""

@@ -18,22 +18,18 @@ OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-s
               "--ofe-pretrain-steps", "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200",
               "--eval-episodes", "2", "--log-frequency", "100", "--threads", "1"]
 # 800 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint falls at the first episode
-# end (PPO: rollout end) from step 300 on, the next from step 600 on
+# end (PPO: rollout end) from step 300 on, the next from step 600 on. Small networks: what these tests check (seeds,
+# kills, resumes) is the plumbing around the learning, which a 2-layer OFENet of 8 units a layer goes through as the
+# paper's 6 x 40 does, at about half the CPU time a learning step takes
 RUNS = {
-    "sac_ofe.py": OFF_POLICY,
-    "td3_ofe.py": OFF_POLICY,
+    "sac_ofe.py": [*OFF_POLICY, "--hidden-dim", "32", "--ofe-layers", "2", "--ofe-units", "16"],
+    "td3_ofe.py": [*OFF_POLICY, "--hidden-dims", "32", "32", "--ofe-layers", "2", "--ofe-units", "16"],
     "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
                    "--ofe-pretrain-steps", "20", "--horizon", "100", "--minibatch-size", "64", "--update-epochs", "2",
-                   "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1"],
+                   "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1",
+                   "--ofe-layers", "2", "--ofe-units", "16"],
+    "ml_sac.py": [*(a.replace("--ofe-", "--ml-") for a in OFF_POLICY), "--hidden-dim", "32", "--ml-hidden", "16"],
 }
-RUNS["ml_sac.py"] = [a.replace("--ofe-", "--ml-") for a in OFF_POLICY]
-# Small networks: what these tests check (seeds, kills, resumes) is the plumbing around the learning, which a 2-layer
-# OFENet of 8 units a layer goes through as the paper's 6 x 40 does, at about half the CPU time a learning step takes
-SMALL = {"sac_ofe.py": ["--hidden-dim", "32", "--ofe-layers", "2", "--ofe-units", "16"],
-         "td3_ofe.py": ["--hidden-dims", "32", "32", "--ofe-layers", "2", "--ofe-units", "16"],
-         "ppo_ofe.py": ["--ofe-layers", "2", "--ofe-units", "16"],
-         "ml_sac.py": ["--hidden-dim", "32", "--ml-hidden", "16"]}
-RUNS = {script: [*flags, *SMALL[script]] for script, flags in RUNS.items()}
 HUGE_LR = {"sac_ofe.py": "--q-lr", "td3_ofe.py": "--learning-rate", "ppo_ofe.py": "--learning-rate",
            "ml_sac.py": "--q-lr"}
 _tiny = TINY_ARGS["sac_ofe.py"]
