@@ -270,12 +270,6 @@ def load_data(path: str, threads: int):
         DATA.update({k: torch.from_numpy(f[k]) for k in f.files if k != "target_dim"}, target_dim=int(f["target_dim"]))
 
 
-def pool_worker(path: str, threads: int):
-    """A pool worker's start: Ctrl-C reaches the whole process group, and only the main process answers it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    load_data(path, threads)
-
-
 @torch.no_grad()
 def mean_loss(net: OFENet, split: str, chunk: int = 8192) -> float:
     """The auxiliary loss over a whole set, in eval() mode (running statistics), as the agent would see it."""
@@ -444,8 +438,10 @@ def main(args: Args) -> str:
         os.makedirs(out, exist_ok=True)
     except OSError as e:
         ru.fail(f"cannot create the output directory {out}: {e.strerror}")
-    ru.hold_run_lock(out)  # a second search into the same directory would interleave its scores
     scores_path, config_path = os.path.join(out, "scores.csv"), os.path.join(out, "search.json")
+    # a second search into the same directory would interleave its scores
+    ru.hold_run_lock(out, kept=lambda: (f"the scores so far are kept in {scores_path}: the same command goes on "
+                                        "from them" if os.path.exists(scores_path) else "no run of the grid had ended"))
     settings = {k: getattr(args, k) for k in SETTINGS}
     if os.path.exists(config_path):
         try:
@@ -473,12 +469,15 @@ def main(args: Args) -> str:
     t0, finished = time.time(), 0
     if args.workers == 1:
         load_data(data_path, args.threads)
-        pool, results = contextlib.nullcontext(), map(train_one, work)
-    else:  # leaving `with pool` ends the workers, also on Ctrl-C (which the workers leave to this process)
-        pool = multiprocessing.get_context("spawn").Pool(args.workers, pool_worker, (data_path, args.threads))
-        results = pool.imap_unordered(train_one, work)
+        pool = contextlib.nullcontext()
+    else:  # the workers start with Ctrl-C ignored (a spawned child keeps an ignored signal): it is this process's
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # to answer, and leaving `with pool` ends them
+        try:
+            pool = multiprocessing.get_context("spawn").Pool(args.workers, load_data, (data_path, args.threads))
+        finally:
+            signal.signal(signal.SIGINT, previous)
     with pool:
-        for row in results:
+        for row in pool.imap_unordered(train_one, work) if args.workers > 1 else map(train_one, work):
             ru.append_csv_row(scores_path, FIELDS, row)  # as each run ends: a killed search resumes where it stopped
             finished += 1
             eta = (time.time() - t0) / finished * (len(todo) - finished)

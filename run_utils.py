@@ -48,7 +48,10 @@ def one_line_errors(main):
         except Refusal as e:
             raise SystemExit(f"{prog}: error: {e}") from None
         except KeyboardInterrupt:  # Ctrl-C: what the run keeps, in one line, and the shell's status for SIGINT
-            print(f"{prog}: interrupted{interrupted_runs()}", file=sys.stderr, flush=True)
+            print(f"{prog}: interrupted" + "".join(f"; {kept()}" for kept in _kept_on_interrupt.values()),
+                  file=sys.stderr, flush=True)
+            if main.__module__ != "__main__":  # called in-process (a test, a notebook): the caller's to handle
+                raise
             raise SystemExit(130) from None
         finally:  # the run is over, however it ended: its directory is free (an in-process caller may go on)
             for run_dir in list(_held_locks):
@@ -477,25 +480,20 @@ class EvaluationLog:
 
 
 _held_locks = {}  # run directory -> an open descriptor of it, locked, for the life of this process's training
+_kept_on_interrupt = {}  # run directory -> what Ctrl-C leaves in it, as a line (a function: said when it comes)
 
 
-def interrupted_runs() -> str:
-    """What an interrupted process leaves in each directory it holds: a checkpoint (a training's) or the scores
-    (arch_search.py's) that the same command goes on from, or neither."""
-    said = []
-    for run_dir in _held_locks:
-        kept = [p for p in (os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "scores.csv"))
-                if os.path.exists(p)]
-        said.append(f"no checkpoint was written to {run_dir}" if not kept else
-                    f"{kept[0]} is kept: the same command" + (" with --resume" if kept[0].endswith(".pt") else "")
-                    + " goes on from it")
-    return "".join("; " + s for s in said)
+def kept_checkpoint(run_dir: str, then: str = "") -> str:
+    """What a training that stops early leaves to go on from (`then`: what to do with it)."""
+    path = os.path.join(run_dir, "checkpoint.pt")
+    return f"the last good checkpoint is kept in {path}{then}" if os.path.exists(path) else "no checkpoint was written"
 
 
-def hold_run_lock(run_dir: str):
+def hold_run_lock(run_dir: str, kept=None):
     """Refuse a second training into a directory that one is writing (two harness invocations of one suite, or a
     hand run beside a suite): an advisory lock on the directory itself (no file in it), which the OS drops when
-    its process ends, however it ends; benchmark/run.py looks at the same lock."""
+    its process ends, however it ends; benchmark/run.py looks at the same lock. `kept()` says what an interrupt
+    leaves there to go on from (by default a training's checkpoint, which --resume continues)."""
     try:
         import fcntl
     except ImportError:  # not on POSIX: no lock
@@ -514,9 +512,11 @@ def hold_run_lock(run_dir: str):
         os.close(fd)
         fail(f"{run_dir} is being written by another training: let it finish, or choose another --output-dir")
     _held_locks[key] = fd
+    _kept_on_interrupt[key] = kept or functools.partial(kept_checkpoint, run_dir, ": --resume goes on from it")
 
 
 def release_run_lock(run_dir: str):
+    _kept_on_interrupt.pop(os.path.realpath(run_dir), None)
     fd = _held_locks.pop(os.path.realpath(run_dir), None)
     if fd is not None:
         os.close(fd)  # closing it drops the lock
@@ -657,9 +657,7 @@ class Run:
 
     def kept(self) -> str:
         """What a run that stops on a numerical fault leaves to resume from."""
-        if os.path.exists(self.checkpoint_path):
-            return f"the last good checkpoint is kept in {self.checkpoint_path}"
-        return "no checkpoint was written"
+        return kept_checkpoint(self.dir)
 
     def log(self, step: int, means: dict, where: str):
         """Losses to TensorBoard; a non-finite one ends the run, keeping the last good checkpoint."""

@@ -110,7 +110,8 @@ def measure_script(cfg: dict, args: Args) -> tuple:
 
 
 def measure_cleanrl(cfg: dict, args: Args) -> tuple:
-    """SPS of CleanRL's SAC during learning, from two of its cumulative SPS prints, and its peak MiB."""
+    """SPS of CleanRL's SAC during learning, from two of its cumulative SPS prints (the 4th and the last: a timed
+    interval of the learning steps less 300), and its peak MiB."""
     script = os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")
     start, steps = 5000, max(cfg["steps"], 600)  # CleanRL prints every 100 steps: --quick's 64 would give 2 prints
     with tempfile.TemporaryDirectory() as tmp:

@@ -60,6 +60,35 @@ def load_script(script):
     return importlib.import_module(script[: -len(".py")])
 
 
+def ignores(pid, signum):
+    """Whether a process ignores a signal (its SigIgn mask in /proc)."""
+    with open(f"/proc/{pid}/status") as f:
+        mask = next(line.split()[1] for line in f if line.startswith("SigIgn:"))
+    return bool(int(mask, 16) >> (signum - 1) & 1)
+
+
+def interrupt(cmd, marker, delay=0.0, timeout=120):
+    """Start `cmd` as a terminal would and press Ctrl-C once a line of its stdout holds `marker` (and `delay` seconds
+    more): SIGINT to its whole process group. Returns (return code, stderr, {pid of each of its children at the
+    signal: whether that child was ignoring SIGINT})."""
+    import signal
+    import time
+
+    # SIGINT's default disposition, as a terminal leaves it (pytest-xdist's workers ignore it, and a child inherits
+    # that); a process group of its own, as a terminal's foreground job
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: (os.setpgrp(), signal.signal(signal.SIGINT, signal.SIG_DFL)))
+    for line in proc.stdout:
+        if marker in line:
+            break
+    time.sleep(delay)
+    with open(f"/proc/{proc.pid}/task/{proc.pid}/children") as f:
+        children = {int(pid): ignores(int(pid), signal.SIGINT) for pid in f.read().split()}
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=timeout)
+    return proc.returncode, err, children
+
+
 def run_script(script, *args, timeout=300, check=True):
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
     proc = subprocess.run([sys.executable, os.path.join(ROOT, script), *map(str, args)], cwd=ROOT, env=env,

@@ -9,7 +9,7 @@ import time
 
 import pytest
 import tyro
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script
+from conftest import ROOT, TINY_ARGS, interrupt, load_script, read_csv, read_json, run_script
 
 arch = load_script("arch_search.py")
 
@@ -80,25 +80,35 @@ def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
     assert after[:len(before)] == before  # what was done is kept, not trained again
 
 
+def process_state(pid):
+    """The state letter of a process in /proc (R, S, Z, ...), None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return None
+
+
+# Ctrl-C while the pool's workers import (a second after the data is in) and while they train
 @pytest.mark.slow
-def test_ctrl_c_ends_a_search_and_its_workers_in_one_line(tmp_path):
+@pytest.mark.parametrize("marker,delay,said", [
+    ("transitions:", 1.0, "no run of the grid had ended"),
+    ("[1/16]", 0.0, "the scores so far are kept in {scores}: the same command goes on from them")])
+def test_ctrl_c_ends_a_search_and_its_workers_in_one_line(tmp_path, marker, delay, said):
     out = tmp_path / "out"
     cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *TINY, "--workers", "2", "--cache-dir",
            str(tmp_path / "cache"), "--output-dir", str(out)]
-    # a terminal's Ctrl-C reaches the whole process group, the pool's workers too (SIGINT's default disposition,
-    # which pytest-xdist's workers do not leave to their children)
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONWARNINGS="ignore"),
-                            preexec_fn=lambda: (os.setpgrp(), signal.signal(signal.SIGINT, signal.SIG_DFL)))
-    for line in proc.stdout:
-        if line.startswith("[1/16]"):
-            break
-    os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "Traceback" not in err, err
-    said = (f"arch_search.py: interrupted; {os.path.realpath(out / 'scores.csv')} is kept: the same command goes on "
-            "from it")
-    assert [line for line in err.splitlines() if "interrupted" in line] == [said]
+    code, err, children = interrupt(cmd, marker, delay)
+    assert code == 130 and "Traceback" not in err, err
+    said = said.format(scores=out / "scores.csv")
+    assert [line for line in err.splitlines() if "interrupted" in line] == [f"arch_search.py: interrupted; {said}"]
+    # the pool's two workers and multiprocessing's resource tracker, all ended within seconds (the tracker ends once
+    # it sees its parent gone; a zombie waits for init to reap it)
+    deadline = time.time() + 10
+    while any(process_state(pid) not in (None, "Z") for pid in children) and time.time() < deadline:
+        time.sleep(0.1)
+    assert len(children) == 3 and all(process_state(pid) in (None, "Z") for pid in children)
+    assert all(children.values())  # each ignored Ctrl-C from its start, leaving it to the main process
 
 
 # Another value of each flag, valid on its own; those in SCORED change a run's score, the others only the grid or

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 import torch
 import tyro
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, interrupt, load_script, read_csv, read_json, run_script, tensorboard_tags
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
@@ -106,15 +106,8 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
 def test_ctrl_c_stops_the_harness_and_its_runs_in_one_line(tmp_path):
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac",
            "--seeds", "1", "--results-dir", str(tmp_path)]
-    # SIGINT as a terminal leaves it (pytest-xdist's workers ignore it, and a child inherits that)
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    for line in proc.stdout:
-        if "start: Hopper-v4/sac/seed1" in line:
-            break
-    proc.send_signal(signal.SIGINT)  # what Ctrl-C sends the harness (its runs get SIGTERM from it)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "Traceback" not in err, err
+    code, err, _ = interrupt(cmd, "start: Hopper-v4/sac/seed1")
+    assert code == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1].startswith("run.py: interrupted: ") and "same command" in err
 
 

@@ -10,7 +10,7 @@ from unittest import mock
 
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, interrupt, load_script, read_csv, run_script, tensorboard_tags
 
 import run_utils as ru
 
@@ -120,45 +120,35 @@ def test_ctrl_c_ends_a_training_in_one_line_that_names_its_checkpoint(tmp_path):
     script, out = "sac_ofe.py", tmp_path / "run"
     cmd = [sys.executable, os.path.join(ROOT, script), *RUNS[script], "--checkpoint-frequency", "300",
            "--output-dir", str(out)]
-    # SIGINT as a terminal leaves it (pytest-xdist's workers ignore it, and a child inherits that)
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=dict(os.environ, PYTHONWARNINGS="ignore"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    for line in proc.stdout:
-        if line.startswith("step 400/"):  # past the first checkpoint
-            break
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "Traceback" not in err, err
-    checkpoint = os.path.realpath(out / "checkpoint.pt")
-    assert err.strip().splitlines()[-1] == (f"{script}: interrupted; {checkpoint} is kept: the same command with "
+    code, err, _ = interrupt(cmd, "step 400/")  # past the first checkpoint (kill_past_the_first_checkpoint's)
+    assert code == 130 and "Traceback" not in err, err
+    checkpoint = out / "checkpoint.pt"
+    assert err.strip().splitlines()[-1] == (f"{script}: interrupted; the last good checkpoint is kept in {checkpoint}: "
                                             "--resume goes on from it")
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
     assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400", "600", "800"]
 
 
-def test_an_interrupt_says_what_each_held_directory_keeps(tmp_path, capsys):
-    """In-process: the wrapper's message for a training with and without a checkpoint, and for a search."""
+def test_an_interrupt_in_process_says_what_each_held_directory_keeps_and_goes_on_up(tmp_path, capsys):
+    """A main called in-process (a test, a notebook) prints the line and leaves KeyboardInterrupt to its caller."""
     kept, bare, search = (tmp_path / name for name in ("kept", "bare", "search"))
     for d in (kept, bare, search):
         d.mkdir()
     (kept / "checkpoint.pt").write_bytes(b"x")
-    (search / "scores.csv").write_text("block\n")
 
     @ru.one_line_errors
     def interrupted(*dirs):
         for d in dirs:
-            ru.hold_run_lock(str(d))
+            ru.hold_run_lock(str(d), kept=(lambda: "what a search keeps") if d == search else None)
         raise KeyboardInterrupt
 
-    for dirs, said in [((), ""), ((kept,), f"; {os.path.realpath(kept / 'checkpoint.pt')} is kept: the same command "
-                                             "with --resume goes on from it"),
-                       ((bare,), f"; no checkpoint was written to {os.path.realpath(bare)}"),
-                       ((search,), f"; {os.path.realpath(search / 'scores.csv')} is kept: the same command goes on "
-                                   "from it")]:
-        with pytest.raises(SystemExit) as exit_info:
+    for dirs, said in [((), ""),
+                       ((kept,), f"; the last good checkpoint is kept in {kept / 'checkpoint.pt'}: "
+                                 "--resume goes on from it"),
+                       ((bare, search), "; no checkpoint was written; what a search keeps")]:
+        with pytest.raises(KeyboardInterrupt):
             interrupted(*dirs)
-        assert exit_info.value.code == 130 and not ru._held_locks  # and the directories are free again
+        assert not ru._held_locks and not ru._kept_on_interrupt  # and the directories are free again
         assert capsys.readouterr().err == f"test_reliability.py: interrupted{said}\n"
 
 
