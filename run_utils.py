@@ -48,7 +48,7 @@ def one_line_errors(main):
         except Refusal as e:
             raise SystemExit(f"{prog}: error: {e}") from None
         except KeyboardInterrupt:  # Ctrl-C: what the run keeps, in one line, and the shell's status for SIGINT
-            print(f"{prog}: interrupted" + "".join(f"; {kept()}" for kept in _kept_on_interrupt.values()),
+            print(f"{prog}: interrupted" + "".join(f"; {kept()}" for _, kept in _held_locks.values()),
                   file=sys.stderr, flush=True)
             if main.__module__ != "__main__":  # called in-process (a test, a notebook): the caller's to handle
                 raise
@@ -479,8 +479,9 @@ class EvaluationLog:
         append_csv_row(self.path, CSV_FIELDS, row)
 
 
-_held_locks = {}  # run directory -> an open descriptor of it, locked, for the life of this process's training
-_kept_on_interrupt = {}  # run directory -> what Ctrl-C leaves in it, as a line (a function: said when it comes)
+# run directory -> (an open descriptor of it, locked for the life of this process's training; what Ctrl-C leaves in it,
+# as a line: a function, said when it comes)
+_held_locks = {}
 
 
 def kept_checkpoint(run_dir: str, then: str = "") -> str:
@@ -511,13 +512,11 @@ def hold_run_lock(run_dir: str, kept=None):
     else:
         os.close(fd)
         fail(f"{run_dir} is being written by another training: let it finish, or choose another --output-dir")
-    _held_locks[key] = fd
-    _kept_on_interrupt[key] = kept or functools.partial(kept_checkpoint, run_dir, ": --resume goes on from it")
+    _held_locks[key] = fd, kept or functools.partial(kept_checkpoint, run_dir, ": --resume goes on from it")
 
 
 def release_run_lock(run_dir: str):
-    _kept_on_interrupt.pop(os.path.realpath(run_dir), None)
-    fd = _held_locks.pop(os.path.realpath(run_dir), None)
+    fd, _ = _held_locks.pop(os.path.realpath(run_dir), (None, None))
     if fd is not None:
         os.close(fd)  # closing it drops the lock
 

@@ -3,14 +3,13 @@
 import os
 import re
 import signal
-import subprocess
 import sys
 from dataclasses import asdict
 from unittest import mock
 
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, interrupt, load_script, read_csv, run_script, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, signal_at, tensorboard_tags
 
 import run_utils as ru
 
@@ -70,13 +69,9 @@ def kill_past_the_first_checkpoint(script, out, *flags):
     its second (600 on): the resume must drop what the killed run wrote after its checkpoint."""
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
     cmd = [sys.executable, os.path.join(ROOT, script), *RUNS[script], *flags, "--output-dir", str(out)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    for line in proc.stdout:  # the progress line comes once the row and the TensorBoard scalars are on disk
-        if line.startswith("step 400/"):
-            break
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    # the progress line comes once the row and the TensorBoard scalars are on disk
+    code, _, _ = signal_at(cmd, "step 400/", signal.SIGKILL, env=env)
+    assert code == -signal.SIGKILL, "the run ended before it could be killed"
     assert 300 <= checkpoint_step(out) < 400, "the kill did not land between the first and the second checkpoint"
 
 
@@ -120,7 +115,7 @@ def test_ctrl_c_ends_a_training_in_one_line_that_names_its_checkpoint(tmp_path):
     script, out = "sac_ofe.py", tmp_path / "run"
     cmd = [sys.executable, os.path.join(ROOT, script), *RUNS[script], "--checkpoint-frequency", "300",
            "--output-dir", str(out)]
-    code, err, _ = interrupt(cmd, "step 400/")  # past the first checkpoint (kill_past_the_first_checkpoint's)
+    code, err, _ = signal_at(cmd, "step 400/")  # past the first checkpoint (kill_past_the_first_checkpoint's)
     assert code == 130 and "Traceback" not in err, err
     checkpoint = out / "checkpoint.pt"
     assert err.strip().splitlines()[-1] == (f"{script}: interrupted; the last good checkpoint is kept in {checkpoint}: "
@@ -148,7 +143,7 @@ def test_an_interrupt_in_process_says_what_each_held_directory_keeps_and_goes_on
                        ((bare, search), "; no checkpoint was written; what a search keeps")]:
         with pytest.raises(KeyboardInterrupt):
             interrupted(*dirs)
-        assert not ru._held_locks and not ru._kept_on_interrupt  # and the directories are free again
+        assert not ru._held_locks  # and the directories are free again
         assert capsys.readouterr().err == f"test_reliability.py: interrupted{said}\n"
 
 
