@@ -469,15 +469,16 @@ def main(args: Args) -> str:
     t0, finished = time.time(), 0
     if args.workers == 1:
         load_data(data_path, args.threads)
-        pool = contextlib.nullcontext()
+        pool, rows = contextlib.nullcontext(), map(train_one, work)
     else:  # the workers start with Ctrl-C ignored (a spawned child keeps an ignored signal): it is this process's
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # to answer, and leaving `with pool` ends them
         try:
             pool = multiprocessing.get_context("spawn").Pool(args.workers, load_data, (data_path, args.threads))
         finally:
             signal.signal(signal.SIGINT, previous)
+        rows = pool.imap_unordered(train_one, work)
     with pool:
-        for row in pool.imap_unordered(train_one, work) if args.workers > 1 else map(train_one, work):
+        for row in rows:
             ru.append_csv_row(scores_path, FIELDS, row)  # as each run ends: a killed search resumes where it stopped
             finished += 1
             eta = (time.time() - t0) / finished * (len(todo) - finished)
