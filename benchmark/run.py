@@ -389,8 +389,8 @@ if __name__ == "__main__":
     try:
         sys.exit(main(parse(sys.argv[1:])))
     except KeyboardInterrupt:  # Ctrl-C: launch.py has stopped the runs; the finished ones and checkpoints stay
-        print("run.py: interrupted: the runs under way were stopped; the same command runs what is left, resuming each "
-              "unfinished run from its last checkpoint", file=sys.stderr)
+        print("run.py: interrupted; the finished runs and each stopped run's last checkpoint are kept: the same "
+              "command goes on from them", file=sys.stderr)
         sys.exit(130)
     except BrokenPipeError:  # the plan piped into `head`: what it printed is what was asked for
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 import torch
 import tyro
-from conftest import ROOT, TINY_ARGS, interrupt, load_script, read_csv, read_json, run_script, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, signal_at, tensorboard_tags
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
@@ -106,9 +106,9 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
 def test_ctrl_c_stops_the_harness_and_its_runs_in_one_line(tmp_path):
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac",
            "--seeds", "1", "--results-dir", str(tmp_path)]
-    code, err, _ = interrupt(cmd, "start: Hopper-v4/sac/seed1")
+    code, err, _ = signal_at(cmd, "start: Hopper-v4/sac/seed1")
     assert code == 130 and "Traceback" not in err, err
-    assert err.strip().splitlines()[-1].startswith("run.py: interrupted: ") and "same command" in err
+    assert err.strip().splitlines()[-1].startswith("run.py: interrupted; ") and "same command" in err
 
 
 @pytest.mark.slow
