@@ -67,16 +67,17 @@ def ignores(pid, signum):
     return bool(int(mask, 16) >> (signum - 1) & 1)
 
 
-def interrupt(cmd, marker, delay=0.0, timeout=120):
-    """Start `cmd` as a terminal would and press Ctrl-C once a line of its stdout holds `marker` (and `delay` seconds
-    more): SIGINT to its whole process group. Returns (return code, stderr, {pid of each of its children at the
-    signal: whether that child was ignoring SIGINT})."""
+def signal_at(cmd, marker, signum=None, delay=0.0, timeout=120, env=None):
+    """Start `cmd` as a terminal would and, once a line of its stdout holds `marker` (and `delay` seconds more), send
+    `signum` (by default SIGINT: Ctrl-C; SIGKILL: a kill) to its whole process group. Returns (return code, stderr,
+    {pid of each of its children at the signal: whether that child was ignoring SIGINT})."""
     import signal
     import time
 
+    signum = signal.SIGINT if signum is None else signum
     # SIGINT's default disposition, as a terminal leaves it (pytest-xdist's workers ignore it, and a child inherits
     # that); a process group of its own, as a terminal's foreground job
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: (os.setpgrp(), signal.signal(signal.SIGINT, signal.SIG_DFL)))
     for line in proc.stdout:
         if marker in line:
@@ -84,7 +85,7 @@ def interrupt(cmd, marker, delay=0.0, timeout=120):
     time.sleep(delay)
     with open(f"/proc/{proc.pid}/task/{proc.pid}/children") as f:
         children = {int(pid): ignores(int(pid), signal.SIGINT) for pid in f.read().split()}
-    os.killpg(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, signum)
     _, err = proc.communicate(timeout=timeout)
     return proc.returncode, err, children
 

@@ -3,13 +3,12 @@
 import os
 import re
 import signal
-import subprocess
 import sys
 import time
 
 import pytest
 import tyro
-from conftest import ROOT, TINY_ARGS, interrupt, load_script, read_csv, read_json, run_script
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, signal_at
 
 arch = load_script("arch_search.py")
 
@@ -62,13 +61,9 @@ def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
     cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *TINY, "--cache-dir", str(tmp_path / "cache"),
            "--output-dir", str(tmp_path / "out")]
     scores = tmp_path / "out" / "scores.csv"
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env=dict(os.environ, PYTHONWARNINGS="ignore"))
-    deadline = time.time() + 240
-    while (not scores.exists() or len(read_csv(scores)) < 3) and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    # its progress line comes once a run's row is in scores.csv
+    code, _, _ = signal_at(cmd, "[3/16]", signal.SIGKILL, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    assert code == -signal.SIGKILL, "the search ended before it could be killed"
     before = read_csv(scores)
     assert 3 <= len(before) < 16, "the search was not interrupted"
 
@@ -98,7 +93,7 @@ def test_ctrl_c_ends_a_search_and_its_workers_in_one_line(tmp_path, marker, dela
     out = tmp_path / "out"
     cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *TINY, "--workers", "2", "--cache-dir",
            str(tmp_path / "cache"), "--output-dir", str(out)]
-    code, err, children = interrupt(cmd, marker, delay)
+    code, err, children = signal_at(cmd, marker, delay=delay)
     assert code == 130 and "Traceback" not in err, err
     said = said.format(scores=out / "scores.csv")
     assert [line for line in err.splitlines() if "interrupted" in line] == [f"arch_search.py: interrupted; {said}"]
