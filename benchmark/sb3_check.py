@@ -256,4 +256,10 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,))))
+    cli = tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,))
+    try:
+        sys.exit(main(cli))
+    except KeyboardInterrupt:  # Ctrl-C: each finished run's files are on disk; the run under way has no checkpoint
+        print(f"sb3_check.py: interrupted; the finished runs are kept in {os.path.join(cli.output, 'runs')}: the same "
+              "command goes on from them (the run under way starts again)", file=sys.stderr)
+        sys.exit(130)

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, read_csv, read_json
+from conftest import ROOT, read_csv, read_json, signal_at
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
@@ -314,16 +314,35 @@ def test_sb3s_arguments_are_positional_in_sb3s_order(name):
         cls("MlpPolicy", env, 1e-3, learning_rate=1e-3)
 
 
-def run_check(output, **flags):
-    """benchmark/sb3_check.py at a tiny budget on Hopper-v4; flags override its arguments."""
+def run_check(output, command=False, **flags):
+    """benchmark/sb3_check.py at a tiny budget on Hopper-v4; flags override its arguments (command: return the
+    command line, not run it)."""
     flags = {"env_id": "Hopper-v4", "total_timesteps": 300, "learning_starts": 100, "ofe_pretrain_steps": 20,
              "batch_size": 64, "ofe_batch_size": 64, "eval_frequency": 150, "eval_episodes": 2, "output": output,
              **flags}
     args = [a for k, v in flags.items() for a in ("--" + k.replace("_", "-"), *map(str, v if isinstance(v, tuple)
                                                                                           else (v,)))]
-    return subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args], cwd=ROOT,
+    cmd = [sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args]
+    if command:
+        return cmd
+    return subprocess.run(cmd, cwd=ROOT,
                           capture_output=True, text=True, timeout=600,
                           env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_the_learning_check_is_one_line_and_keeps_the_finished_runs(tmp_path):
+    flags = {"algos": ("SAC", "TD3"), "sac_seeds": (1,), "td3_seeds": (1,), "eval_frequency": 100}
+    cmd = run_check(tmp_path, command=True, **flags)
+    # TD3's first evaluation: SAC's run is finished, TD3's has 200 steps to go
+    code, err, _ = signal_at(cmd, "TD3 seed 1 step 100", env=dict(os.environ, OMP_NUM_THREADS="1",
+                                                                    PYTHONWARNINGS="ignore"))
+    assert code == 130 and "Traceback" not in err, err[-3000:]
+    assert err.strip().splitlines()[-1] == (f"sb3_check.py: interrupted; the finished runs are kept in "
+                                            f"{tmp_path / 'runs'}: the same command goes on from them (the run "
+                                            "under way starts again)")
+    assert (tmp_path / "runs" / "SAC__seed1" / "summary.json").exists()
+    assert not (tmp_path / "runs" / "TD3__seed1").exists()
 
 
 @pytest.mark.slow
