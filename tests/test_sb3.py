@@ -314,29 +314,31 @@ def test_sb3s_arguments_are_positional_in_sb3s_order(name):
         cls("MlpPolicy", env, 1e-3, learning_rate=1e-3)
 
 
-def run_check(output, command=False, **flags):
-    """benchmark/sb3_check.py at a tiny budget on Hopper-v4; flags override its arguments (command: return the
-    command line, not run it)."""
+# the environment every run of the check gets: one torch thread, SB3's and Gymnasium's warnings quiet
+CHECK_ENV = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
+
+
+def check_cmd(output, **flags):
+    """The command line of benchmark/sb3_check.py at a tiny budget on Hopper-v4; flags override its arguments."""
     flags = {"env_id": "Hopper-v4", "total_timesteps": 300, "learning_starts": 100, "ofe_pretrain_steps": 20,
              "batch_size": 64, "ofe_batch_size": 64, "eval_frequency": 150, "eval_episodes": 2, "output": output,
              **flags}
     args = [a for k, v in flags.items() for a in ("--" + k.replace("_", "-"), *map(str, v if isinstance(v, tuple)
                                                                                           else (v,)))]
-    cmd = [sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args]
-    if command:
-        return cmd
-    return subprocess.run(cmd, cwd=ROOT,
-                          capture_output=True, text=True, timeout=600,
-                          env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore"))
+    return [sys.executable, os.path.join(ROOT, "benchmark", "sb3_check.py"), *args]
+
+
+def run_check(output, **flags):
+    """Run check_cmd(output, **flags) to its end."""
+    return subprocess.run(check_cmd(output, **flags), cwd=ROOT, capture_output=True, text=True, timeout=600,
+                          env=CHECK_ENV)
 
 
 @pytest.mark.slow
 def test_ctrl_c_in_the_learning_check_is_one_line_and_keeps_the_finished_runs(tmp_path):
     flags = {"algos": ("SAC", "TD3"), "sac_seeds": (1,), "td3_seeds": (1,), "eval_frequency": 100}
-    cmd = run_check(tmp_path, command=True, **flags)
     # TD3's first evaluation: SAC's run is finished, TD3's has 200 steps to go
-    code, err, _ = signal_at(cmd, "TD3 seed 1 step 100", env=dict(os.environ, OMP_NUM_THREADS="1",
-                                                                    PYTHONWARNINGS="ignore"))
+    code, err, _ = signal_at(check_cmd(tmp_path, **flags), "TD3 seed 1 step 100", env=CHECK_ENV)
     assert code == 130 and "Traceback" not in err, err[-3000:]
     assert err.strip().splitlines()[-1] == (f"sb3_check.py: interrupted; the finished runs are kept in "
                                             f"{tmp_path / 'runs'}: the same command goes on from them (the run "
