@@ -4,8 +4,10 @@ import csv
 import importlib
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -67,14 +69,10 @@ def ignores(pid, signum):
     return bool(int(mask, 16) >> (signum - 1) & 1)
 
 
-def signal_at(cmd, marker, signum=None, delay=0.0, timeout=120, env=None):
+def signal_at(cmd, marker, signum=signal.SIGINT, delay=0.0, timeout=120, env=None):
     """Start `cmd` as a terminal would and, once a line of its stdout holds `marker` (and `delay` seconds more), send
-    `signum` (by default SIGINT: Ctrl-C; SIGKILL: a kill) to its whole process group. Returns (return code, stderr,
+    `signum` (SIGINT: Ctrl-C; SIGKILL: a kill) to its whole process group. Returns (return code, stderr,
     {pid of each of its children at the signal: whether that child was ignoring SIGINT})."""
-    import signal
-    import time
-
-    signum = signal.SIGINT if signum is None else signum
     # SIGINT's default disposition, as a terminal leaves it (pytest-xdist's workers ignore it, and a child inherits
     # that); a process group of its own, as a terminal's foreground job
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
