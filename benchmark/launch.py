@@ -59,12 +59,27 @@ def run_local(runs: list, workers: int, progress, still_to_run=lambda run: True)
                 results[run["key"]] = (proc.returncode, time.time() - t0, log_tail(log.name))
                 progress("end", run, proc.returncode)
     except KeyboardInterrupt:  # stop the runs; their checkpoints let the same command resume them
-        for proc in running:
-            proc.send_signal(signal.SIGTERM)
-        for proc in running:
-            proc.wait()
+        stop(list(running))
         raise
     return results
+
+
+def stop(procs: list, own_line_s: float = 5.0, grace_s: float = 30.0):
+    """Stop the runs after a Ctrl-C. A terminal's Ctrl-C reaches them as well (the harness's process group), and each
+    ends in its own line of what it keeps, which a SIGTERM on its heels would cut: so wait for that first. A run
+    still going after `own_line_s` did not get it (the SIGINT was sent to the harness alone) and gets it now; one
+    still going `grace_s` later is terminated."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C (the runs get it too) waits as well
+    try:
+        for signum, wait_s in ((None, own_line_s), (signal.SIGINT, grace_s), (signal.SIGTERM, float("inf"))):
+            for proc in procs:
+                if signum is not None and proc.poll() is None:
+                    proc.send_signal(signum)
+            deadline = time.time() + wait_s
+            while any(proc.poll() is None for proc in procs) and time.time() < deadline:
+                time.sleep(0.1)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_ray(runs: list, address: str | None, progress) -> dict:

@@ -69,10 +69,10 @@ def ignores(pid, signum):
     return bool(int(mask, 16) >> (signum - 1) & 1)
 
 
-def signal_at(cmd, marker, signum=signal.SIGINT, delay=0.0, timeout=120, env=None):
+def signal_at(cmd, marker, signum=signal.SIGINT, delay=0.0, timeout=120, env=None, group=True):
     """Start `cmd` as a terminal would and, once a line of its stdout holds `marker` (and `delay` seconds more), send
-    `signum` (SIGINT: Ctrl-C; SIGKILL: a kill) to its whole process group. Returns (return code, stderr,
-    {pid of each of its children at the signal: whether that child was ignoring SIGINT})."""
+    `signum` (SIGINT: Ctrl-C; SIGKILL: a kill) to its whole process group (group=False: to it alone). Returns (return
+    code, stderr, {pid of each of its children at the signal: whether that child was ignoring SIGINT})."""
     # SIGINT's default disposition, as a terminal leaves it (pytest-xdist's workers ignore it, and a child inherits
     # that); a process group of its own, as a terminal's foreground job
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -83,7 +83,7 @@ def signal_at(cmd, marker, signum=signal.SIGINT, delay=0.0, timeout=120, env=Non
     time.sleep(delay)
     with open(f"/proc/{proc.pid}/task/{proc.pid}/children") as f:
         children = {int(pid): ignores(int(pid), signal.SIGINT) for pid in f.read().split()}
-    os.killpg(proc.pid, signum)
+    (os.killpg if group else os.kill)(proc.pid, signum)
     _, err = proc.communicate(timeout=timeout)
     return proc.returncode, err, children
 

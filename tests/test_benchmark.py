@@ -111,6 +111,56 @@ def test_ctrl_c_stops_the_harness_and_its_runs_in_one_line(tmp_path):
     assert err.strip().splitlines()[-1].startswith("run.py: interrupted; ") and "same command" in err
 
 
+# A stand-in for a training: on Ctrl-C it takes a second (closing its files) before its own line, as a script does
+STAND_IN = """import sys, time
+print("ready", flush=True)
+try:
+    time.sleep(120)
+except KeyboardInterrupt:
+    time.sleep(1)
+    print("stand-in: interrupted; its checkpoint is kept", flush=True)
+    sys.exit(130)
+"""
+# The local launcher running two stand-ins; it says when both are ready
+TWO_RUNS = """import os, sys, time
+sys.path.insert(0, "benchmark")
+import launch
+def progress(event, run, *_):
+    log = os.path.join(run["run_dir"], "log.txt")
+    while event == "start" and "ready" not in open(log).read():
+        time.sleep(0.05)
+    print(event, run["key"], flush=True)
+runs = [{"key": k, "run_dir": d, "command": [sys.executable, "-c", sys.argv[1]]} for k, d in enumerate(sys.argv[2:])]
+try:
+    launch.run_local(runs, 2, progress)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("group", [True, False], ids=["terminal's Ctrl-C", "SIGINT to the harness alone"])
+def test_ctrl_c_lets_each_run_end_in_its_own_line(tmp_path, group):
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    for d in dirs:
+        d.mkdir()
+    cmd = [sys.executable, "-c", TWO_RUNS, STAND_IN, *map(str, dirs)]
+    code, err, _ = signal_at(cmd, "start 1", group=group, timeout=60)
+    assert code == 130, err
+    for d in dirs:  # a SIGTERM on the Ctrl-C's heels cut the stand-in before its line
+        assert (d / "log.txt").read_text().splitlines()[-1] == "stand-in: interrupted; its checkpoint is kept"
+
+
+def test_a_run_that_ignores_ctrl_c_is_terminated():
+    import launch
+
+    proc = subprocess.Popen([sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
+                             "signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE)
+    proc.stdout.readline()
+    launch.stop([proc], own_line_s=0.1, grace_s=0.5)
+    assert proc.returncode == -signal.SIGTERM
+    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # the caller's Ctrl-C is its own again
+
+
 @pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
