@@ -273,6 +273,15 @@ def atomic_json(path: str, obj):
     report.atomic_text(path, json.dumps(obj, indent=2))
 
 
+def eta_s(finished: list, running: list, pending: list, workers: int, now: float) -> float:
+    """Seconds the suite has left: each run's estimate (cost_s) scaled by how long the runs finished so far took
+    against theirs (1 before any), less the time each running run has had, shared among the workers. `finished`:
+    (cost_s, seconds) of each run that finished; `running`: (cost_s, start time); `pending`: cost_s."""
+    pace = sum(s for _, s in finished) / sum(c for c, _ in finished) if finished else 1.0
+    left = sum(pace * c for c in pending) + sum(max(pace * c - (now - t0), 0.0) for c, t0 in running)
+    return left / workers
+
+
 def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, workers: int) -> dict:
     """Run what is left to run, write summary.json; returns the failures by run key."""
     for run in todo:
@@ -281,31 +290,30 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
             "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")} | {"suite": args.suite})
 
-    t0, counts, cost_done, started = time.time(), {"running": 0, "done": 0, "failed": 0, "skipped": 0}, 0.0, {}
+    t0, counts = time.time(), {"running": 0, "done": 0, "failed": 0, "skipped": 0}
     busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
-    total_cost = sum(run["cost_s"] for run in todo)
+    pending, started, finished = {run["key"]: run["cost_s"] for run in todo}, {}, []
 
     def progress(event, run, code=None):
-        nonlocal cost_done
+        cost = pending.pop(run["key"], run["cost_s"])
         if event == "start":
-            started[run["key"]] = time.time()
+            started[run["key"]] = (cost, time.time())
             counts["running"] += 1
             word = "resume" if "--resume" in run["command"] else "start"
         elif event == "skip":
             counts["skipped"] += 1
-            cost_done += run["cost_s"]
             word = "skip (another process finished it or is training it)"
         else:
             counts["running"] -= 1
             counts["done" if code == 0 else "failed"] += 1
-            if code == 0:
-                store.write_run_summary(run["run_dir"], run["steps"], time.time() - started[run["key"]])
+            cost, began = started.pop(run["key"])
+            if code == 0:  # a failed run's time says nothing of how fast the others go
+                finished.append((cost, time.time() - began))
+                store.write_run_summary(run["run_dir"], run["steps"], time.time() - began)
                 if not args.keep_checkpoints:
                     remove_checkpoint(run)
-            cost_done += run["cost_s"]
             word = "done" if code == 0 else f"FAILED ({code})"
-        elapsed = time.time() - t0
-        eta = elapsed / cost_done * (total_cost - cost_done) if cost_done else total_cost / workers
+        eta = eta_s(finished, list(started.values()), list(pending.values()), workers, time.time())
         skipped = f" | {counts['skipped']} skipped" if counts["skipped"] else ""
         print(f"[{counts['done']}/{len(todo)} done | {counts['running']} {busy} | {counts['failed']} failed{skipped} | "
               f"ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}] {word}: {run['key']}", flush=True)

@@ -161,6 +161,18 @@ def test_a_run_that_ignores_ctrl_c_is_terminated():
     assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # the caller's Ctrl-C is its own again
 
 
+def test_the_eta_counts_the_runs_under_way_and_the_pace_of_the_finished_ones():
+    now = 1000.0
+    # before any run ends: the plan's estimates, less what the running one has had, over two workers
+    assert harness_module.eta_s([], [(100, now - 50)], [100, 100], 2, now) == 125
+    # a short run ended on time while a long one ran beside it: the long one has 200 s left and the next 300 s
+    # (the ETA once divided the time so far by the finished runs' estimates alone: 600 s here)
+    assert harness_module.eta_s([(100, 100)], [(300, now - 100)], [300], 2, now) == 250
+    # the finished runs took twice their estimates: so will the rest
+    assert harness_module.eta_s([(100, 200)], [], [100], 1, now) == 200
+    assert harness_module.eta_s([(100, 200)], [(100, now - 500)], [], 1, now) == 0  # overdue, not negative
+
+
 @pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
