@@ -9,6 +9,7 @@ Prints a markdown table of the means and writes the CSV (with the halves).
 
 import csv
 import json
+import logging
 import os
 import sys
 from dataclasses import dataclass
@@ -38,7 +39,15 @@ def scalars(run_dir: str, tags: tuple) -> dict:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
-    acc.Reload()
+    # A resumed run's events purge what it logged past its checkpoint (as meant), and TensorBoard warns of "out of
+    # order" steps "likely caused by a TensorFlow restart" each time: not news to a reader of these scalars.
+    logger = logging.getLogger("tensorboard")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        acc.Reload()
+    finally:
+        logger.setLevel(level)
     have = acc.Tags()["scalars"]
     return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in have if tags is None or tag in tags}
 

@@ -2,6 +2,7 @@
 (docs/results-store.md)."""
 
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -110,3 +111,21 @@ def test_the_report_leaves_out_an_unfinished_harness_run(tmp_path):
     stats = update_stats.main(update_stats.Args(str(tmp_path), out=str(tmp_path / "stats.csv")))
     assert [row["run"] for row in stats] == ["Hopper-v4/ppo/seed1"]
     assert len(problems) == 1 and "seed2: left out, unfinished (evaluated up to step 400 of 600)" in problems[0]
+
+
+def test_a_resumed_runs_scalars_are_read_without_tensorboards_restart_warning(tmp_path, caplog):
+    from torch.utils.tensorboard import SummaryWriter
+
+    first = SummaryWriter(str(tmp_path))  # a run killed at step 30, past its checkpoint at step 20
+    for step in (10, 20, 30):
+        first.add_scalar("charts/step_score", step, step)
+    first.close()
+    resumed = SummaryWriter(str(tmp_path), purge_step=21)  # resumed from the checkpoint, as the scripts do
+    for step in (30, 40):
+        resumed.add_scalar("charts/step_score", step + 1, step)
+    resumed.close()
+    with caplog.at_level(logging.WARNING):
+        points = update_stats.scalars(str(tmp_path), ("charts/step_score",))["charts/step_score"]
+    assert points == [(10, 10.0), (20, 20.0), (30, 31.0), (40, 41.0)]  # the killed run's step 30 purged
+    assert not [r for r in caplog.records if r.name.startswith("tensorboard")], caplog.text
+    assert logging.getLogger("tensorboard").level == logging.NOTSET  # its level as it was
