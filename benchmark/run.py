@@ -309,7 +309,10 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
             cost, began = started.pop(run["key"])
             if code == 0:  # a failed run's time says nothing of how fast the others go
                 finished.append((cost, time.time() - began))
-                store.write_run_summary(run["run_dir"], run["steps"], time.time() - began)
+                # a resumed run's time is its own (the wall_time_s of its kept steps, over every invocation): the
+                # harness saw only this invocation's part of its steps
+                store.write_run_summary(run["run_dir"], run["steps"],
+                                        None if "--resume" in run["command"] else time.time() - began)
                 if not args.keep_checkpoints:
                     remove_checkpoint(run)
             word = "done" if code == 0 else f"FAILED ({code})"

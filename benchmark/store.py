@@ -33,8 +33,9 @@ class Args:
 
 
 def write_run_summary(run_dir: str, steps: int, seconds: float | None = None):
-    """A finished run's run_summary.json: how long it took (the harness's measure, else the run's own wall time)
-    and the means of its TensorBoard scalars, which the store keeps when the events are left out of git."""
+    """A finished run's run_summary.json: how long it took (the harness's measure, else the run's own wall time: the
+    last row's wall_time_s) and the means of its TensorBoard scalars, which the store keeps when the events are left
+    out of git."""
     if seconds is None:
         seconds = float(open(os.path.join(run_dir, "evaluations.csv")).read().split()[-1].split(",")[-1])
     try:

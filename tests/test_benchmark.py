@@ -98,6 +98,9 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
     # each once: the row and the TensorBoard scalars the killed run wrote past its checkpoint are gone
     assert steps == [200, 400, 600, 800, 900]  # the last off the grid: the final evaluation
+    # its time is the run's own over both invocations (the harness saw the second's only: 500-odd of its 900 steps)
+    summary = read_json(second / "run_summary.json")
+    assert summary["seconds"] == round(float(read_csv(second / "evaluations.csv")[-1]["wall_time_s"]), 1)
     assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
 
