@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -57,29 +58,35 @@ def run_local(runs: list, workers: int, progress, still_to_run=lambda run: True)
                 run, log, t0 = running.pop(proc)
                 log.close()
                 results[run["key"]] = (proc.returncode, time.time() - t0, log_tail(log.name))
-                progress("end", run, proc.returncode)
+                progress("end", run, proc.returncode, results[run["key"]][1])
     except KeyboardInterrupt:  # stop the runs; their checkpoints let the same command resume them
         stop(list(running))
         raise
     return results
 
 
-def stop(procs: list, own_line_s: float = 5.0, grace_s: float = 30.0):
+def stop(procs: list, own_line_s: float = 5.0, grace_s: float = 30.0, term_s: float = 10.0):
     """Stop the runs after a Ctrl-C. A terminal's Ctrl-C reaches them as well (the harness's process group), and each
-    ends in its own line of what it keeps, which a SIGTERM on its heels would cut: so wait for that first. A run
-    still going after `own_line_s` did not get it (the SIGINT was sent to the harness alone) and gets it now; one
-    still going `grace_s` later is terminated."""
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C (the runs get it too) waits as well
+    ends in its own line of what it keeps, which a SIGTERM on its heels would cut: so wait for that first (a script
+    exits within a second of it). A run still going after `own_line_s` is taken not to have had it (a SIGINT sent to
+    the harness alone) and gets it now; one still going `grace_s` later gets SIGTERM, and `term_s` after that
+    SIGKILL."""
+    # The harness ignores a second Ctrl-C while it waits (the runs get it as well, and may end at once with it); only
+    # the main thread may touch the handler, and a handler set from C (None) is left as it is.
+    main = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not None
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        for signum, wait_s in ((None, own_line_s), (signal.SIGINT, grace_s), (signal.SIGTERM, float("inf"))):
+        for signum, wait_s in ((None, own_line_s), (signal.SIGINT, grace_s), (signal.SIGTERM, term_s),
+                               (signal.SIGKILL, float("inf"))):
             for proc in procs:
                 if signum is not None and proc.poll() is None:
                     proc.send_signal(signum)
-            deadline = time.time() + wait_s
-            while any(proc.poll() is None for proc in procs) and time.time() < deadline:
+            deadline = time.monotonic() + wait_s
+            while any(proc.poll() is None for proc in procs) and time.monotonic() < deadline:
                 time.sleep(0.1)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        if main:
+            signal.signal(signal.SIGINT, previous)
 
 
 def run_ray(runs: list, address: str | None, progress) -> dict:
@@ -111,7 +118,7 @@ def run_ray(runs: list, address: str | None, progress) -> dict:
                 results[run["key"]] = ray.get(done[0])
             except ray.exceptions.RayError as e:  # a lost node or worker: the run is a failure, the rest go on
                 results[run["key"]] = (-1, 0.0, f"Ray: {type(e).__name__}: {e}")
-            progress("end", run, results[run["key"]][0])
+            progress("end", run, *results[run["key"]][:2])
     finally:
         ray.shutdown()
     return results

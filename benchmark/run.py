@@ -16,6 +16,7 @@ suite's would fill about 160 GiB.
 """
 
 import contextlib
+import heapq
 import importlib
 import json
 import os
@@ -275,11 +276,21 @@ def atomic_json(path: str, obj):
 
 def eta_s(finished: list, running: list, pending: list, workers: int, now: float) -> float:
     """Seconds the suite has left: each run's estimate (cost_s) scaled by how long the runs finished so far took
-    against theirs (1 before any), less the time each running run has had, shared among the workers. `finished`:
-    (cost_s, seconds) of each run that finished; `running`: (cost_s, start time); `pending`: cost_s."""
+    against theirs (1 before any), the running ones less the time they have had, the pending ones given in turn to
+    the first worker free, as the launcher does. `finished`: (cost_s, seconds) of each run that finished;
+    `running`: (cost_s, start time); `pending`: cost_s, in launch order."""
     pace = sum(s for _, s in finished) / sum(c for c, _ in finished) if finished else 1.0
-    left = sum(pace * c for c in pending) + sum(max(pace * c - (now - t0), 0.0) for c, t0 in running)
-    return left / workers
+    free = [max(pace * c - (now - t0), 0.0) for c, t0 in running] + [0.0] * max(workers - len(running), 0)
+    heapq.heapify(free)  # when each worker is next free
+    for c in pending:
+        heapq.heappush(free, heapq.heappop(free) + pace * c)
+    return max(free, default=0.0)
+
+
+def hms(seconds: float) -> str:
+    """H:MM:SS, the hours past 24 as they are (a suite on few cores can take days)."""
+    seconds = int(round(seconds))
+    return f"{seconds // 3600:02d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
 def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, workers: int) -> dict:
@@ -292,34 +303,36 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
 
     t0, counts = time.time(), {"running": 0, "done": 0, "failed": 0, "skipped": 0}
     busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
+    # the ETA's ledger: runs not started, running (since when), finished (estimate against time taken). Ray starts
+    # what it has CPUs for and queues the rest, unseen from here: its submitted runs stay pending until they end.
     pending, started, finished = {run["key"]: run["cost_s"] for run in todo}, {}, []
 
-    def progress(event, run, code=None):
-        cost = pending.pop(run["key"], run["cost_s"])
+    def progress(event, run, code=None, seconds=None):
         if event == "start":
-            started[run["key"]] = (cost, time.time())
+            if args.launcher != "ray":
+                started[run["key"]] = (pending.pop(run["key"]), time.time())
             counts["running"] += 1
             word = "resume" if "--resume" in run["command"] else "start"
         elif event == "skip":
+            pending.pop(run["key"])
             counts["skipped"] += 1
             word = "skip (another process finished it or is training it)"
-        else:
+        else:  # seconds: the launcher's measure of the run (Ray's from the run's start on its node, not its queue)
+            cost = started.pop(run["key"])[0] if run["key"] in started else pending.pop(run["key"])
             counts["running"] -= 1
             counts["done" if code == 0 else "failed"] += 1
-            cost, began = started.pop(run["key"])
             if code == 0:  # a failed run's time says nothing of how fast the others go
-                finished.append((cost, time.time() - began))
+                finished.append((cost, seconds))
                 # a resumed run's time is its own (the wall_time_s of its kept steps, over every invocation): the
                 # harness saw only this invocation's part of its steps
-                store.write_run_summary(run["run_dir"], run["steps"],
-                                        None if "--resume" in run["command"] else time.time() - began)
+                store.write_run_summary(run["run_dir"], run["steps"], None if "--resume" in run["command"] else seconds)
                 if not args.keep_checkpoints:
                     remove_checkpoint(run)
             word = "done" if code == 0 else f"FAILED ({code})"
         eta = eta_s(finished, list(started.values()), list(pending.values()), workers, time.time())
         skipped = f" | {counts['skipped']} skipped" if counts["skipped"] else ""
         print(f"[{counts['done']}/{len(todo)} done | {counts['running']} {busy} | {counts['failed']} failed{skipped} | "
-              f"ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}] {word}: {run['key']}", flush=True)
+              f"ETA {hms(eta)}] {word}: {run['key']}", flush=True)
 
     if args.launcher == "ray":
         results = launch.run_ray(todo, args.ray_address, progress)
@@ -360,6 +373,9 @@ def main(args: Args) -> int:
     results_dir = results_folder(args)
     states = {run["key"]: status(run) for run in runs}
     todo = [run for run in runs if states[run["key"]] not in ("finished", "running")]
+    for run in todo:  # a resumed run has only the steps past its checkpoint left (its last evaluation: about there)
+        if states[run["key"]] == "resumable":
+            run["cost_s"] *= 1 - min(report.last_step(run["run_dir"]) or 0, run["steps"]) / run["steps"]
     elsewhere = sum(state == "running" for state in states.values())
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or os.cpu_count() or 1

@@ -130,7 +130,7 @@ sys.path.insert(0, "benchmark")
 import launch
 def progress(event, run, *_):
     log = os.path.join(run["run_dir"], "log.txt")
-    while event == "start" and "ready" not in open(log).read():
+    while event == "start" and "ready" not in open(log).read():  # noqa: SIM115 (a poll: CPython closes it at once)
         time.sleep(0.05)
     print(event, run["key"], flush=True)
 runs = [{"key": k, "run_dir": d, "command": [sys.executable, "-c", sys.argv[1]]} for k, d in enumerate(sys.argv[2:])]
@@ -153,27 +153,55 @@ def test_ctrl_c_lets_each_run_end_in_its_own_line(tmp_path, group):
         assert (d / "log.txt").read_text().splitlines()[-1] == "stand-in: interrupted; its checkpoint is kept"
 
 
-def test_a_run_that_ignores_ctrl_c_is_terminated():
+@pytest.mark.parametrize("ignores", [("SIGINT",), ("SIGINT", "SIGTERM")])
+def test_a_run_that_ignores_ctrl_c_is_terminated_and_then_killed(ignores):
     import launch
 
-    proc = subprocess.Popen([sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
-                             "signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE)
-    proc.stdout.readline()
-    launch.stop([proc], own_line_s=0.1, grace_s=0.5)
-    assert proc.returncode == -signal.SIGTERM
-    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # the caller's Ctrl-C is its own again
+    code = "; ".join(f"signal.signal(signal.{name}, signal.SIG_IGN)" for name in ignores)
+    proc = subprocess.Popen([sys.executable, "-c", f"import signal, time; {code}; print('ready', flush=True); "
+                             "time.sleep(60)"], stdout=subprocess.PIPE)
+    sentinel = lambda signum, frame: None  # noqa: E731
+    previous = signal.signal(signal.SIGINT, sentinel)
+    try:
+        proc.stdout.readline()
+        launch.stop([proc], own_line_s=0.1, grace_s=0.5, term_s=0.5)
+        assert proc.returncode == (-signal.SIGKILL if "SIGTERM" in ignores else -signal.SIGTERM)
+        assert signal.getsignal(signal.SIGINT) is sentinel  # the caller's Ctrl-C handler is its own again
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
 
 
 def test_the_eta_counts_the_runs_under_way_and_the_pace_of_the_finished_ones():
     now = 1000.0
-    # before any run ends: the plan's estimates, less what the running one has had, over two workers
-    assert harness_module.eta_s([], [(100, now - 50)], [100, 100], 2, now) == 125
-    # a short run ended on time while a long one ran beside it: the long one has 200 s left and the next 300 s
-    # (the ETA once divided the time so far by the finished runs' estimates alone: 600 s here)
-    assert harness_module.eta_s([(100, 100)], [(300, now - 100)], [300], 2, now) == 250
+    # before any run ends: the plan's estimates; the running one has 50 s left, so the second pending one starts
+    # then, on that worker, and ends at 150 s
+    assert harness_module.eta_s([], [(100, now - 50)], [100, 100], 2, now) == 150
+    # a short run ended on time while a long one ran beside it: the long one has 200 s left, the next one 300 s on
+    # the free worker (the ETA once divided the time so far by the finished runs' estimates alone: 600 s here)
+    assert harness_module.eta_s([(100, 100)], [(300, now - 100)], [300], 2, now) == 300
     # the finished runs took twice their estimates: so will the rest
     assert harness_module.eta_s([(100, 200)], [], [100], 1, now) == 200
     assert harness_module.eta_s([(100, 200)], [(100, now - 500)], [], 1, now) == 0  # overdue, not negative
+    # one run is not shared among workers: one of 400 s left on 4 workers is 400 s, not 100
+    assert harness_module.eta_s([], [], [400], 4, now) == 400
+    assert harness_module.hms(30 * 3600 + 61) == "30:01:01"  # past a day, as it is
+
+
+def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path):
+    steps = 1_000_000  # hours enough to read in the plan's one decimal
+    flags = ["--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1", "--total-timesteps",
+             str(steps), "--results-dir", str(tmp_path), "--dry-run"]
+    whole = float(re.search(r"about ([0-9.]+) CPU-hours", harness(*flags).stdout)[1])
+    run_dir = tmp_path / "Hopper-v4" / "sac" / "seed1"
+    run_dir.mkdir(parents=True)
+    (run_dir / "checkpoint.pt").write_bytes(b"")
+    (run_dir / "evaluations.csv").write_text(f"global_step,return_mean\n{steps // 2},1.0\n")
+    out = harness(*flags).stdout
+    assert "# Hopper-v4/sac/seed1: resumable" in out
+    assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole / 2, abs=0.051)
 
 
 @pytest.mark.slow
