@@ -35,19 +35,23 @@ class Args:
     (None: no score)"""
 
 
+def not_the_purge_warning(record: logging.LogRecord) -> bool:
+    return not record.getMessage().startswith("Detected out of order event.step")
+
+
 def scalars(run_dir: str, tags: tuple) -> dict:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     acc = EventAccumulator(run_dir, size_guidance={"scalars": 0})
     # A resumed run's events purge what it logged past its checkpoint (as meant), and TensorBoard warns of "out of
-    # order" steps "likely caused by a TensorFlow restart" each time: not news to a reader of these scalars.
+    # order" steps "likely caused by a TensorFlow restart" each time: not news to a reader of these scalars. Its
+    # other warnings still show.
     logger = logging.getLogger("tensorboard")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
+    logger.addFilter(not_the_purge_warning)
     try:
         acc.Reload()
     finally:
-        logger.setLevel(level)
+        logger.removeFilter(not_the_purge_warning)
     have = acc.Tags()["scalars"]
     return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in have if tags is None or tag in tags}
 

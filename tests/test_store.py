@@ -124,8 +124,12 @@ def test_a_resumed_runs_scalars_are_read_without_tensorboards_restart_warning(tm
     for step in (30, 40):
         resumed.add_scalar("charts/step_score", step + 1, step)
     resumed.close()
+    logger = logging.getLogger("tensorboard")
+    filters = list(logger.filters)
     with caplog.at_level(logging.WARNING):
         points = update_stats.scalars(str(tmp_path), ("charts/step_score",))["charts/step_score"]
     assert points == [(10, 10.0), (20, 20.0), (30, 31.0), (40, 41.0)]  # the killed run's step 30 purged
-    assert not [r for r in caplog.records if r.name.startswith("tensorboard")], caplog.text
-    assert logging.getLogger("tensorboard").level == logging.NOTSET  # its level as it was
+    assert not [r for r in caplog.records if r.name == "tensorboard"], caplog.text
+    assert logger.filters == filters
+    # TensorBoard's other warnings still show
+    assert update_stats.not_the_purge_warning(logging.makeLogRecord({"msg": "File %s shrank", "args": ("x",)}))
