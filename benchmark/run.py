@@ -287,6 +287,10 @@ def eta_s(finished: list, running: list, pending: list, workers: int, now: float
     return max(free, default=0.0)
 
 
+def plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def hms(seconds: float) -> str:
     """H:MM:SS, the hours past 24 as they are (a suite on few cores can take days)."""
     seconds = int(round(seconds))
@@ -379,9 +383,10 @@ def main(args: Args) -> int:
     elsewhere = sum(state == "running" for state in states.values())
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or os.cpu_count() or 1
-    print(f"suite {args.suite}: {len(runs)} runs, {len(runs) - len(todo) - elsewhere} finished already, "
+    wall = eta_s([], [], [run["cost_s"] for run in todo], workers, 0.0) / 3600  # a run is not split over workers
+    print(f"suite {args.suite}: {plural(len(runs), 'run')}, {len(runs) - len(todo) - elsewhere} finished already, "
           + (f"{elsewhere} running in another process (left to it), " if elsewhere else "") + f"{len(todo)} to run "
-          f"(about {hours:.1f} CPU-hours, {hours / workers:.1f} h on {workers} workers"
+          f"(about {hours:.1f} CPU-hours, {wall:.1f} h on {plural(workers, 'worker')}"
           f"{speed_note(report.cpu_name())}); "
           f"{disk_text(todo, states, workers, args.keep_checkpoints)}", flush=True)
     if args.dry_run:  # what will run, quoted to paste into a shell

@@ -204,6 +204,16 @@ def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path):
     assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole / 2, abs=0.051)
 
 
+def test_the_plan_gives_a_lone_run_its_whole_time_on_any_number_of_workers(tmp_path):
+    # one run of about 3 CPU-hours on 4 workers takes about 3 h, not 3/4 h: a run is not split over workers
+    out = harness("--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1", "--total-timesteps",
+                  1_000_000, "--results-dir", tmp_path, "--workers", 4, "--dry-run").stdout
+    plan = re.search(r"suite short: 1 run, 0 finished already, 1 to run \(about ([0-9.]+) CPU-hours, ([0-9.]+) h on "
+                     r"4 workers", out)
+    assert plan, out.splitlines()[0]
+    assert float(plan[1]) > 1 and plan[1] == plan[2]
+
+
 @pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
