@@ -84,16 +84,17 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
         fail(f"{flag(raw[0])} uses no OFENet, so {flag(ablations[0])} means nothing")
     if args.get("no_aux") and args.get("freeze_ofe"):
         fail("--freeze-ofe keeps the OFENet its pre-training gave, and --no-aux has no pre-training")
-    if args.get("ofe_block") == "densenet" and args["ofe_layers"] > 0 and args["ofe_units"] % args["ofe_layers"]:
-        fail(f"--ofe-units ({args['ofe_units']}) must be divisible by --ofe-layers ({args['ofe_layers']})")
-    if args.get("ofe_block") == "resnet" and args["ofe_layers"] % 2:
-        fail(f"--ofe-block resnet needs an even --ofe-layers (two per block), not {args['ofe_layers']}")
     for name in positive:
         if args[name] < 1:
             fail(f"{flag(name)} must be positive, not {args[name]}")
     for name in ("seed", "checkpoint_frequency", "threads", *non_negative):
         if args[name] < 0:
             fail(f"{flag(name)} must not be negative, not {args[name]}")
+    # after the sign checks: a size that does not divide is the message for positive sizes only
+    if args.get("ofe_block") == "densenet" and args["ofe_layers"] > 0 and args["ofe_units"] % args["ofe_layers"]:
+        fail(f"--ofe-units ({args['ofe_units']}) must be divisible by --ofe-layers ({args['ofe_layers']})")
+    if args.get("ofe_block") == "resnet" and args["ofe_layers"] % 2:
+        fail(f"--ofe-block resnet needs an even --ofe-layers (two per block), not {args['ofe_layers']}")
     for name, (interval, within) in RATES.items():
         if name in args and not within(args[name]):
             fail(f"{flag(name)} must lie in {interval}, not {args[name]}")

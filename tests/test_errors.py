@@ -22,6 +22,9 @@ BAD = {
     "no-aux with freeze": (["--no-aux", "--freeze-ofe"], "--freeze-ofe"),
     "resume and overwrite": (["--resume", "--overwrite"], "choose one"),
     "zero layers": (["--ofe-layers", "0"], "positive"),
+    # a negative size is refused as negative, not as one that does not divide (-3 by 6) or is odd (-1)
+    "negative units": (["--ofe-units", "-3"], "--ofe-units must be positive, not -3"),
+    "negative resnet layers": (["--ofe-block", "resnet", "--ofe-layers", "-1"], "--ofe-layers must be positive"),
 }
 SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py"]
 
