@@ -251,9 +251,12 @@ def load_or_collect(args: Args, env_kwargs: dict) -> str:
             return path
         except Exception as e:  # a corrupt cache is collected again, never trusted
             print(f"transitions: {path} is unreadable ({type(e).__name__}); collecting again", flush=True)
+    try:  # before the collection: a folder that cannot be made would lose the transitions collected
+        os.makedirs(args.cache_dir, exist_ok=True)
+    except OSError as e:
+        ru.fail(f"cannot create the --cache-dir {args.cache_dir}: {e.strerror}")
     t0 = time.time()
     data = collect(args, env_kwargs)
-    os.makedirs(args.cache_dir, exist_ok=True)
     ru.atomic_write(path, lambda f: np.savez(f, **data))
     print(f"transitions: collected {args.train_transitions} + {args.test_transitions} in {time.time() - t0:.0f} s "
           f"-> {path}", flush=True)
@@ -408,9 +411,13 @@ def grid(args: Args) -> list:
     jobs = []
     for block in args.blocks:
         for layers in (args.layers or PAPER_LAYERS[block]):
-            if layers < 1 or (block == "resnet" and layers % 2) or (block == "densenet" and args.ofe_units % layers):
-                print(f"grid: skipping {block} with {layers} layers (it needs an even count, or units divisible "
-                      f"by layers)", file=sys.stderr)
+            if block == "resnet" and layers % 2:
+                print(f"grid: skipping resnet with {layers} layers (two per block: it needs an even count)",
+                      file=sys.stderr)
+                continue
+            if block == "densenet" and args.ofe_units % layers:
+                print(f"grid: skipping densenet with {layers} layers (--ofe-units {args.ofe_units} does not divide "
+                      f"by {layers})", file=sys.stderr)
                 continue
             jobs += [(block, layers, act, seed) for act in args.activations for seed in range(1, args.seeds + 1)]
     return jobs
@@ -428,6 +435,11 @@ def main(args: Args) -> str:
                  "ofe_units"):
         if getattr(args, name) < 1:
             ru.fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
+    if any(n < 1 for n in args.layers or ()):
+        ru.fail(f"--layers must be positive, not {min(args.layers)}")
+    if args.batch_size > args.train_transitions:
+        ru.fail(f"--batch-size ({args.batch_size}) must not exceed --train-transitions ({args.train_transitions}): "
+                "each minibatch would repeat the few transitions there are")
     ru.make_env(args.env_id, env_kwargs).close()  # an unknown task or a discrete one fails here, in one line
     jobs = grid(args)
     if not jobs:

@@ -375,6 +375,11 @@ def speed_note(cpu: str) -> str:
 def main(args: Args) -> int:
     runs = plan(args)
     results_dir = results_folder(args)
+    if not args.dry_run:  # before any run starts: a folder that cannot be made is one line, not a traceback
+        try:
+            os.makedirs(results_dir, exist_ok=True)
+        except OSError as e:
+            fail(f"cannot create --results-dir {results_dir}: {e.strerror}")
     states = {run["key"]: status(run) for run in runs}
     todo = [run for run in runs if states[run["key"]] not in ("finished", "running")]
     for run in todo:  # a resumed run has only the steps past its checkpoint left (its last evaluation: about there)

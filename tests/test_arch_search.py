@@ -171,7 +171,9 @@ def test_a_corrupt_cache_or_a_cut_scores_row_is_redone_and_ranked(tmp_path, sear
 
 
 @pytest.mark.parametrize("flags,expected", [(["--env-id", "CartPole-v1"], "Box"), (["--updates", "0"], "positive"),
-                                            (["--blocks", "resnet", "--layers", "3"], "grid is empty")])
+                                            (["--blocks", "resnet", "--layers", "3"], "grid is empty"),
+                                            (["--layers", "0"], "--layers must be positive, not 0"),
+                                            (["--batch-size", "1501"], "must not exceed --train-transitions (1500)")])
 def test_bad_input(tmp_path, flags, expected):
     # in-process: the command line's path to main() is tests/test_errors.py's (negative --threads)
     args = tyro.cli(arch.Args, args=[*TINY, "--cache-dir", str(tmp_path / "cache"), "--output-dir",
@@ -181,6 +183,23 @@ def test_bad_input(tmp_path, flags, expected):
     message = str(exit_info.value)
     assert message.startswith("arch_search.py: error: ") and expected in message and "\n" not in message, message
     assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+def test_a_cache_dir_that_cannot_be_made_is_refused_before_the_collection(tmp_path, monkeypatch):
+    monkeypatch.setattr(arch, "collect", lambda *a: pytest.fail("collected transitions it could not keep"))
+    args = tyro.cli(arch.Args, args=[*TINY, "--cache-dir", "/proc/ofenet-no-such/cache", "--output-dir",
+                                     str(tmp_path / "out")], config=(tyro.conf.FlagCreatePairsOff,))
+    with pytest.raises(SystemExit) as exit_info:
+        arch.main(args)
+    assert str(exit_info.value).startswith("arch_search.py: error: cannot create the --cache-dir /proc/ofenet-no-such")
+
+
+def test_the_grid_says_why_it_skips_an_architecture(tmp_path, capsys):
+    args = tyro.cli(arch.Args, args=[*TINY, "--blocks", "resnet", "densenet", "--layers", "3", "--ofe-units", "8"])
+    assert arch.grid(args) == []
+    err = capsys.readouterr().err
+    assert "skipping resnet with 3 layers (two per block: it needs an even count)" in err
+    assert "skipping densenet with 3 layers (--ofe-units 8 does not divide by 3)" in err
 
 
 def test_growing_replay_samples_only_the_first_n_transitions(monkeypatch):

@@ -487,6 +487,14 @@ def test_the_plan_refuses_what_cannot_run(tmp_path):
     assert os.listdir(tmp_path) == ["a-file"]
 
 
+def test_a_results_dir_that_cannot_be_made_is_one_line_before_any_run():
+    proc = harness("--suite", "smoke", "--results-dir", "/proc/ofenet-no-such/results", check=False)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert errors == ["run.py: error: cannot create --results-dir /proc/ofenet-no-such/results: No such file or "
+                      "directory"] and proc.stdout == ""
+
+
 @pytest.mark.slow
 def test_a_budget_within_the_random_phase_is_refused_with_the_flags_that_fix_it(tmp_path):
     proc = harness("--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir", tmp_path, check=False)
