@@ -91,7 +91,7 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
         if args[name] < 0:
             fail(f"{flag(name)} must not be negative, not {args[name]}")
     # after the sign checks: a size that does not divide is the message for positive sizes only
-    if args.get("ofe_block") == "densenet" and args["ofe_layers"] > 0 and args["ofe_units"] % args["ofe_layers"]:
+    if args.get("ofe_block") == "densenet" and args["ofe_units"] % args["ofe_layers"]:
         fail(f"--ofe-units ({args['ofe_units']}) must be divisible by --ofe-layers ({args['ofe_layers']})")
     if args.get("ofe_block") == "resnet" and args["ofe_layers"] % 2:
         fail(f"--ofe-block resnet needs an even --ofe-layers (two per block), not {args['ofe_layers']}")

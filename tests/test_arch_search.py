@@ -194,7 +194,7 @@ def test_a_cache_dir_that_cannot_be_made_is_refused_before_the_collection(tmp_pa
     assert str(exit_info.value).startswith("arch_search.py: error: cannot create the --cache-dir /proc/ofenet-no-such")
 
 
-def test_the_grid_says_why_it_skips_an_architecture(tmp_path, capsys):
+def test_the_grid_says_why_it_skips_an_architecture(capsys):
     args = tyro.cli(arch.Args, args=[*TINY, "--blocks", "resnet", "densenet", "--layers", "3", "--ofe-units", "8"])
     assert arch.grid(args) == []
     err = capsys.readouterr().err
