@@ -62,7 +62,7 @@ class Args:
     horizon: int = 2048
     """steps of each environment per rollout"""
     minibatch_size: int = 64
-    """transitions per PPO minibatch"""
+    """transitions per PPO minibatch; it must divide a rollout (--horizon x --num-envs)"""
     update_epochs: int = 10
     """passes over each rollout"""
     learning_rate: float = 3e-4
@@ -590,8 +590,8 @@ def check_args(args: Args) -> dict:
     random_phase = "learning_starts" if not (args.no_ofe or args.same_params or args.no_aux) else None
     env_kwargs = ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps", "learning_starts"), random_phase,
                                 ("ofe_pretrain_steps", "ofe_pretrain_batch_size"))
-    if args.minibatch_size > args.horizon * args.num_envs:
-        ru.fail(f"--minibatch-size ({args.minibatch_size}) must not exceed a rollout, --horizon x --num-envs "
+    if (args.horizon * args.num_envs) % args.minibatch_size:  # else a short last minibatch takes a full step
+        ru.fail(f"--minibatch-size ({args.minibatch_size}) must divide a rollout, --horizon x --num-envs "
                 f"({args.horizon} x {args.num_envs} = {args.horizon * args.num_envs})")
     return env_kwargs
 

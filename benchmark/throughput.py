@@ -37,7 +37,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @dataclass
 class Args:
     steps: int = 2000
-    """learning steps in each timed interval (PPO: whole rollouts of --horizon)"""
+    """learning steps in each timed interval (PPO: whole rollouts of --horizon, at least one)"""
     repeats: int = 3
     """interleaved repeats of every config; the median is reported"""
     threads: int = 2
@@ -91,7 +91,8 @@ def measure_script(cfg: dict, args: Args) -> tuple:
         # Three evaluations: the first closes the random phase, the second a warm-up interval as long as the timed one
         # (torch.compile compiles there), the third the timed interval.
         if script == "ppo_ofe.py":  # evaluations at k, 2k and 3k rollouts: each interval holds k whole rollouts
-            h = min(args.horizon, steps)
+            # of --horizon (at least one), as the script runs them: a rollout must split into whole minibatches
+            h = args.horizon
             k = max(1, steps // h)
             random_steps = (k - 1) * h
             common += ["--horizon", str(h), "--learning-starts", str(random_steps), "--ofe-pretrain-steps", "100",

@@ -25,7 +25,7 @@ COMMON = ["--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrai
 TINY_ARGS = {
     "sac_ofe.py": COMMON + ["--batch-size", "64", "--log-frequency", "50"],
     "td3_ofe.py": COMMON + ["--batch-size", "64", "--log-frequency", "50"],
-    "ppo_ofe.py": COMMON + ["--horizon", "100", "--minibatch-size", "32", "--update-epochs", "2"],
+    "ppo_ofe.py": COMMON + ["--horizon", "100", "--minibatch-size", "25", "--update-epochs", "2"],
     "ml_sac.py": [a.replace("--ofe-", "--ml-") for a in COMMON] + ["--batch-size", "64", "--log-frequency", "50"],
 }
 TINY = TINY_ARGS["sac_ofe.py"]

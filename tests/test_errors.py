@@ -105,7 +105,12 @@ SCRIPT_BAD = {
                    (["--ofe-buffer-size", "10"],
                     "--ofe-buffer-size (10) must hold at least a minibatch (--ofe-batch-size 64)"),
                    (["--minibatch-size", "100000"],
-                    "--minibatch-size (100000) must not exceed a rollout, --horizon x --num-envs (100 x 1 = 100)")],
+                    "--minibatch-size (100000) must divide a rollout, --horizon x --num-envs (100 x 1 = 100)"),
+                   # a short last minibatch would take a full step on a few samples (33 x 3 = 99: one)
+                   (["--minibatch-size", "33"],
+                    "--minibatch-size (33) must divide a rollout, --horizon x --num-envs (100 x 1 = 100)"),
+                   (["--num-envs", "3", "--minibatch-size", "40"],
+                    "--minibatch-size (40) must divide a rollout, --horizon x --num-envs (100 x 3 = 300)")],
 }
 
 

@@ -24,7 +24,7 @@ RUNS = {
     "sac_ofe.py": [*OFF_POLICY, "--hidden-dim", "32", "--ofe-layers", "2", "--ofe-units", "16"],
     "td3_ofe.py": [*OFF_POLICY, "--hidden-dims", "32", "32", "--ofe-layers", "2", "--ofe-units", "16"],
     "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
-                   "--ofe-pretrain-steps", "20", "--horizon", "100", "--minibatch-size", "64", "--update-epochs", "2",
+                   "--ofe-pretrain-steps", "20", "--horizon", "100", "--minibatch-size", "50", "--update-epochs", "2",
                    "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1",
                    "--ofe-layers", "2", "--ofe-units", "16"],
     "ml_sac.py": [*(a.replace("--ofe-", "--ml-") for a in OFF_POLICY), "--hidden-dim", "32", "--ml-hidden", "16"],
