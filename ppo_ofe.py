@@ -590,9 +590,10 @@ def check_args(args: Args) -> dict:
     random_phase = "learning_starts" if not (args.no_ofe or args.same_params or args.no_aux) else None
     env_kwargs = ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps", "learning_starts"), random_phase,
                                 ("ofe_pretrain_steps", "ofe_pretrain_batch_size"))
-    if (args.horizon * args.num_envs) % args.minibatch_size:  # else a short last minibatch takes a full step
+    rollout = args.horizon * args.num_envs
+    if rollout % args.minibatch_size:  # else a short last minibatch takes a full step
         ru.fail(f"--minibatch-size ({args.minibatch_size}) must divide a rollout, --horizon x --num-envs "
-                f"({args.horizon} x {args.num_envs} = {args.horizon * args.num_envs})")
+                f"({args.horizon} x {args.num_envs} = {rollout})")
     return env_kwargs
 
 

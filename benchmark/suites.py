@@ -121,10 +121,9 @@ SUITES = {
                       150_000, window=50_000),
     # Issue 19: the arms that beat the default PPO (OFE) on both tasks at 150k, at the `ppo` suite's budget and
     # seeds: the critic alone on z_o and the control on both seeds; 256 OFENet updates a rollout, 60 OFENet units
-    # (z_o 71-d and 77-d), and a tenth of the OFENet's learning rate, on each task's mean; 120 units last (its both
-    # means above the default's, both below 60 units'). Raw PPO runs here again
-    # so that the report has its OFE / raw from one machine (a run repeats itself on one CPU model only); the
-    # default's 300k runs are the `ppo` suite's.
+    # (z_o 71-d and 77-d), and a tenth of the OFENet's learning rate, on each task's mean; 120 units last (both its
+    # means above the default's, both below 60 units'). Raw PPO runs here again so that the report has its OFE / raw
+    # from one machine (a run repeats itself on one CPU model only); the default's 300k runs are the `ppo` suite's.
     "ppo-arms-300k": Suite("issue 19's arms that beat the default at 150k, beside PPO, Hopper-v4 and Walker2d-v4, 300k",
                            ("Hopper-v4", "Walker2d-v4"),
                            ("ppo-ofe-aux256", "ppo-ofe-u60", "ppo-ofe-ofelr3e-5", "ppo-ofe-actor-obs",
