@@ -32,6 +32,7 @@ import suites  # noqa: E402
 
 COLUMNS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
 LONG_COLUMNS = ["task", "method", "seed", "global_step", "return_mean"]
+NAMED = 5  # repeated runs named in the line that reports them
 # The OFENet every script builds by default: a run by hand differing from it (and from the paper's depth
 # for its task) is a variant, not the method of the paper's tables.
 OFE_DEFAULTS = (("ofe_units", 240), ("ofe_activation", "swish"), ("ofe_block", "densenet"))
@@ -129,9 +130,11 @@ def one_run_per_seed(runs: list, results_dir: str) -> tuple:
         return runs, None
     gone = {id(r) for r, _ in dropped}
     where = lambda r: os.path.relpath(r.path, results_dir)
+    named = [f"{where(r)} ({last_step(r)} steps; kept {where(k)}, {last_step(k)})" for r, k in dropped[:NAMED]]
+    # A folder holding many suites' leftovers (pytest's under /tmp) would print a page: the first few are named.
+    more = f"; and {len(dropped) - NAMED} more" if len(dropped) > NAMED else ""
     line = (f"{len(dropped)} repeated run(s) of a seed left out, one run per (task, method, seed) kept, the one that "
-            "reached the most steps (then the newest): " +
-            "; ".join(f"{where(r)} ({last_step(r)} steps; kept {where(k)}, {last_step(k)})" for r, k in dropped))
+            "reached the most steps (then the newest): " + "; ".join(named) + more)
     return [r for r in runs if id(r) not in gone], line
 
 

@@ -266,6 +266,16 @@ def test_a_seed_run_again_is_one_sample_the_longest_run(tmp_path, capsys):
     assert line in (tmp_path / "report.md").read_text()
 
 
+def test_many_repeated_runs_are_counted_and_only_the_first_few_named(tmp_path):
+    # a folder of many leftovers (pytest's under /tmp) must not print a page: nine runs of one seed, eight left out
+    for i in range(9):
+        write_run(tmp_path / f"r{i}", "Hopper-v4", "SAC", "SAC", "raw", 1, [1.0, 2.0],
+                  steps=[500, 1000 + 500 * i])
+    (line,) = [p for p in report.report(str(tmp_path), window=1000)["problems"] if "repeated" in p]
+    assert line.startswith("8 repeated run(s) of a seed left out") and line.endswith("; and 3 more")
+    assert line.count("kept r8") == report.NAMED == 5
+
+
 @pytest.mark.parametrize("old,new", [("a-old", "b-new"), ("b-old", "a-new")])
 def test_of_two_runs_of_a_seed_as_long_the_newest_is_kept(tmp_path, old, new):
     # both orders of the folders' names: the walk's order (sorted) must not decide the tie
