@@ -93,6 +93,22 @@ def test_the_same_run_wherever_the_repository_lies():
     assert not harness_module.same_run(a, [b[0], "/tmp/clone/sac_ofe.py", *b[2:]])
 
 
+def test_a_runs_scalar_means_over_the_run_and_each_half_of_its_steps(tmp_path):
+    # what docs/*-update-stats.csv's first and second halves are: points up to half the last step, and past it
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(tmp_path))
+    for step, kl in ((100, 1.0), (200, 2.0), (300, 4.0), (400, 8.0), (500, 16.0), (600, 32.0)):
+        writer.add_scalar("losses/approx_kl", kl, step)
+    writer.add_scalar("losses/other", 5.0, 600)
+    writer.close()
+    stats = update_stats.run_scalars(str(tmp_path))
+    assert set(stats) == {"losses/approx_kl", "losses/other"}
+    kl = stats["losses/approx_kl"]
+    assert kl == {"mean": 63 / 6, "first_half": 7 / 3, "second_half": 56 / 3, "last_step": 600, "points": 6}
+    assert stats["losses/other"]["first_half"] is None and stats["losses/other"]["second_half"] == 5.0
+
+
 def test_the_report_leaves_out_an_unfinished_harness_run(tmp_path):
     import report
 
