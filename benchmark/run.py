@@ -416,6 +416,12 @@ def main(args: Args) -> int:
 def parse(argv: list) -> Args:
     """The harness's flags, and the flags after `--` for every run (as CleanRL's benchmark.py forwards them)."""
     split = argv.index("--") if "--" in argv else len(argv)
+    # An unknown suite in one line, as the scripts refuse an unknown task (tyro would draw a box of choices)
+    named = [a[len("--suite="):] for a in argv[:split] if a.startswith("--suite=")]
+    named += [argv[i + 1] for i in range(split - 1) if argv[i] == "--suite" and not argv[i + 1].startswith("-")]
+    for name in named:
+        if name not in suites.SUITES:
+            fail(f"unknown suite {name!r}; the suites are: {', '.join(suites.SUITES)}")
     args = tyro.cli(Args, args=argv[:split], config=(tyro.conf.FlagCreatePairsOff,),
                     description=__doc__.split("\n\n")[0] + " Flags after `--` are added to every run's command.")
     args.extra = tuple(argv[split + 1:])

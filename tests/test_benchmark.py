@@ -289,8 +289,10 @@ def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(t
                      ("td3_ofe.py", True): "td3", ("ppo_ofe.py", False): "ppo_ofe", ("ppo_ofe.py", True): "ppo"}
     bad = harness("--suite", "paper", "--methods", "sac-oof", "--dry-run", check=False)
     assert bad.returncode != 0 and "unknown method 'sac-oof'" in bad.stderr and "Traceback" not in bad.stderr
-    bad = harness("--suite", "papr", "--dry-run", check=False)
-    assert bad.returncode != 0 and "papr" in bad.stderr and "Traceback" not in bad.stderr
+    for flags in (("--suite", "papr"), ("--suite=papr",)):
+        bad = harness(*flags, "--dry-run", check=False)
+        assert bad.returncode != 0 and bad.stderr.splitlines() == [
+            f"run.py: error: unknown suite 'papr'; the suites are: {', '.join(suites.SUITES)}"], bad.stderr
 
 
 def test_dry_run_forwards_the_flags_after_the_double_dash_and_estimates_the_disk(tmp_path):
