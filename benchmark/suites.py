@@ -59,9 +59,11 @@ METHODS = {
     "sac-same-params": Method("SAC same-params", "sac_ofe.py", ("--same-params",), "SAC"),
     "sac-freeze-ofe": Method("SAC freeze-ofe", "sac_ofe.py", ("--freeze-ofe",), "SAC"),
 }
-# Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah
-for units in (24, 60, 120):  # issue 19: z_o's width (the default adds 240 units)
+# Issue 19: z_o's width (the default adds 240 units). 60 (6 layers of 10) reached PPO on Hopper and Walker2d at 300k;
+# 64 is the nearest width that HalfCheetah's 8 layers divide (8 of 8), for `ppo-cheetah`.
+for units in (24, 60, 64, 120):
     METHODS[f"ppo-ofe-u{units}"] = Method(f"PPO (OFE) {units} units", "ppo_ofe.py", ("--ofe-units", str(units)), "PPO")
+# Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah
 for units in (4, 8, 16, 32, 64, 128):
     METHODS[f"sac-ofe-u{units}"] = Method(f"OFE {units}x8", "sac_ofe.py", ("--ofe-layers", "8", "--ofe-units",
                                                                             str(8 * units)), "SAC", ofe_depth=False)
@@ -131,9 +133,10 @@ SUITES = {
                            300_000),
     # Issue 19: the `ppo` suite's HalfCheetah-v4 rows (the default and PPO: the same command lines as `--suite ppo
     # --envs HalfCheetah-v4`), beside the documented option `--ofe-updates-per-rollout 256`, on one machine: does the
-    # option keep the default's lead where episodes never end in a fall?
-    "ppo-cheetah": Suite("PPO (OFE), its 256-update option and PPO on HalfCheetah-v4, 3 seeds, 300k steps",
-                         ("HalfCheetah-v4",), ("ppo-ofe-aux256", "ppo", "ppo-ofe"), 3, 300_000),
+    # option keep the default's lead where episodes never end in a fall? And the narrow OFENet, 64 units, that
+    # reached PPO on Hopper and Walker2d in `ppo-arms-300k`: does it keep the lead too?
+    "ppo-cheetah": Suite("PPO (OFE), its 256-update option, 64 OFENet units and PPO on HalfCheetah-v4, 3 seeds, 300k",
+                         ("HalfCheetah-v4",), ("ppo-ofe-aux256", "ppo", "ppo-ofe", "ppo-ofe-u64"), 3, 300_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,
