@@ -8,6 +8,8 @@ pre-trained on the random phase's transitions, kept apart. This is the order of 
 
     python ppo_ofe.py --env-id Walker2d-v4 --ofe-layers 6
     python ppo_ofe.py --env-id Hopper-v4 --no-ofe          # PPO on raw observations
+    python ppo_ofe.py --env-id Hopper-v4 --ofe-updates-per-rollout 256   # the README's two options (not the
+    python ppo_ofe.py --env-id Hopper-v4 --ofe-units 60                  # paper's): level with PPO at 300k
 """
 
 import math
@@ -127,8 +129,9 @@ class Args:
     """passes of the value loss over each rollout, the first of the --update-epochs passes (None: all of them,
     as in the release)"""
     ofe_updates_per_rollout: int | None = None
-    """auxiliary updates after each rollout, before PPO's epochs (None: --horizon, as in the release); 256 is the
-    README's documented option: the features drift less and PPO (OFE) matched PPO on Hopper and Walker2d at 300k"""
+    """auxiliary updates after each rollout, before PPO's epochs (None: --horizon, as in the release); 256 is one
+    of the README's two documented options: the features drift less and PPO (OFE) matched PPO on Hopper and
+    Walker2d at 300k"""
     ofe_pretrain_normalized: bool = False
     """fit the normaliser to the random phase's observations, then pre-train the OFENet on normalised ones (the
     release pre-trains on raw observations and then feeds normalised ones)"""
