@@ -8,8 +8,9 @@ pre-trained on the random phase's transitions, kept apart. This is the order of 
 
     python ppo_ofe.py --env-id Walker2d-v4 --ofe-layers 6
     python ppo_ofe.py --env-id Hopper-v4 --no-ofe          # PPO on raw observations
-    python ppo_ofe.py --env-id Hopper-v4 --ofe-updates-per-rollout 256   # the README's two options (not the
-    python ppo_ofe.py --env-id Hopper-v4 --ofe-units 60                  # paper's): level with PPO at 300k
+    # the README's two options, not the paper's settings: each on a par with PPO on Hopper and Walker2d at 300k
+    python ppo_ofe.py --env-id Hopper-v4 --ofe-updates-per-rollout 256
+    python ppo_ofe.py --env-id Hopper-v4 --ofe-units 60
 """
 
 import math
