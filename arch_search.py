@@ -27,7 +27,6 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-import tyro
 
 import run_utils as ru
 
@@ -508,4 +507,4 @@ def main(args: Args) -> str:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,)))
+    main(ru.cli(Args))

@@ -194,4 +194,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,)))
+    main(ru.cli(Args))

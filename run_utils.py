@@ -1,9 +1,10 @@
 """What every training script needs that is not its algorithm: CleanRL's `cleanrl_utils` for this project.
 
-Refusals (`fail`, `one_line_errors`), the env factory, seeding, the replay buffer, evaluation with optional video,
-and `Run`: the run directory with its refusals, config.json, evaluations.csv, TensorBoard, progress lines and
-checkpoints. Everything here takes plain values (dicts, paths, modules, callables), never a script's `Args` or
-`Agent`, and imports no script, so it reads alone. The algorithms, their networks and the OFENet stay in the scripts.
+Refusals (`fail`, `one_line_errors`, and `cli`: tyro's parser with its usage errors in one line), the env factory,
+seeding, the replay buffer, evaluation with optional video, and `Run`: the run directory with its refusals,
+config.json, evaluations.csv, TensorBoard, progress lines and checkpoints. Everything here takes plain values
+(dicts, paths, modules, callables; `cli` any dataclass), never a script's `Args` object or `Agent`, and imports no
+script, so it reads alone. The algorithms, their networks and the OFENet stay in the scripts.
 """
 
 import contextlib
@@ -11,10 +12,12 @@ import copy
 import csv
 import functools
 import inspect
+import io
 import json
 import math
 import os
 import random
+import re
 import secrets
 import shutil
 import subprocess
@@ -25,9 +28,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
+import tyro
 
 
-# ---------------- refusals: one line, exit status 1 ----------------
+# ---------------- refusals: one line, exit status 1 (a usage error: 2, as tyro's) ----------------
 class Refusal(SystemExit):
     """Bad input or an unrecoverable fault. Uncaught it exits with status 1 and its message on stderr."""
 
@@ -58,6 +62,56 @@ def one_line_errors(main):
                 release_run_lock(run_dir)
 
     return wrapped
+
+
+def cli(args_class):
+    """Parse the command line into `args_class` with tyro, and print tyro's boxed usage error (a bad choice, a value
+    that does not parse, an unknown or missing flag) as one line: '<script>: error: <what tyro says>; see <script>
+    --help' (status 2, tyro's). --help and a good command line behave as tyro's."""
+    prog, captured = os.path.basename(sys.argv[0]), io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            args = tyro.cli(args_class, config=(tyro.conf.FlagCreatePairsOff,))
+    except SystemExit as e:
+        if e.code in (0, None):
+            sys.stderr.write(captured.getvalue())
+        else:
+            print(f"{prog}: error: {usage_error_line(captured.getvalue())}; see {prog} --help", file=sys.stderr)
+        raise
+    sys.stderr.write(captured.getvalue())  # tyro's warnings, if any
+    return args
+
+
+def usage_error_line(box: str) -> str:
+    """tyro's error box (UTF-8 or ASCII) in one line: its first section's text (the box wraps it at the terminal's
+    width, always at a space) with the name of each argument it lists (their help is in --help), and the flags it
+    suggests under "Perhaps you meant:". Text that is not a box comes back joined."""
+    lines = re.sub(r"\x1b\[[0-9;]*m", "", box).splitlines()  # less the colours tyro adds on a terminal
+    if any(line.startswith("│") for line in lines):  # a UTF-8 box: "│ text │"
+        rows = [line.strip()[1:-1].rstrip() for line in lines if line.startswith("│")]
+    elif len(lines) > 2 and set(lines[1].strip()) == {"-"}:  # an ASCII one: " title", a rule, then "  text"
+        rows = [line[1:].rstrip() for line in lines[2:]]
+    else:
+        return " ".join(box.split())
+    sections, section = [], []
+    for row in rows + ["-"]:  # sections end at a rule
+        if row.strip() and set(row.strip()) in ({"─"}, {"-"}):
+            sections.append(section)
+            section = []
+        else:
+            section.append(row)
+
+    def parts(section):  # its prose (after the box's 1-space margin) and its arguments' names (indented 4)
+        prose = " ".join(row.strip() for row in section if row.strip() and not row.startswith("  "))
+        return prose, [row.split()[0] for row in section if re.match(r" {5}\S", row)]
+
+    prose, names = parts(sections[0])
+    line = " ".join([prose.rstrip(".")] + [", ".join(names)] * bool(names))
+    for section in sections[1:]:
+        prose, names = parts(section)
+        if prose == "Perhaps you meant:" and names:
+            line += f" (perhaps you meant {' or '.join(names)})"
+    return line
 
 
 # Flags that are fractions, and the range where each means something (a predicate that NaN fails too): tau 0 would

@@ -534,4 +534,4 @@ def main(args: Args) -> str:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,)))
+    main(ru.cli(Args))

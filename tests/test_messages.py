@@ -1,4 +1,4 @@
-"""What the scripts tell a person: the resume line, evaluate.py's summary, the help of every flag."""
+"""What the scripts tell a person: the resume line, evaluate.py's summary, the help of every flag, a usage error."""
 
 import contextlib
 import io
@@ -10,6 +10,8 @@ from unittest import mock
 
 import pytest
 from conftest import ROOT, TINY_ARGS, run_script
+
+import run_utils as ru
 
 
 @pytest.mark.slow
@@ -72,3 +74,49 @@ def test_ppos_no_aux_names_its_one_critic():
 def test_positional_arguments_are_named_for_what_they_are():
     assert help_of("evaluate.py")[0].endswith("[OPTIONS] RUN_DIR")
     assert "[-h] RESULTS_DIR " in help_of("benchmark/report.py")[0]
+
+
+class AsciiOut(io.StringIO):
+    encoding = "ascii"  # tyro draws ASCII boxes then
+
+
+class TerminalOut(Utf8Out):
+    def isatty(self):  # tyro colours its boxes on a terminal
+        return True
+
+
+def usage_error(script, *argv, out=Utf8Out, columns="80"):
+    """What the script prints on stderr, and its exit status, for a command line tyro refuses (in-process, as
+    help_of)."""
+    err = io.StringIO()
+    with mock.patch.object(sys, "argv", [script, *argv]), mock.patch.dict(os.environ, COLUMNS=columns, TERM="xterm"), \
+            contextlib.redirect_stdout(out()), contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exit_:
+        runpy.run_path(os.path.join(ROOT, script), run_name="__main__")
+    return err.getvalue(), exit_.value.code
+
+
+@pytest.mark.parametrize("out", [Utf8Out, AsciiOut, TerminalOut])
+@pytest.mark.parametrize("columns", ["40", "300"])
+def test_a_usage_error_is_one_line_in_any_box(out, columns):
+    """tyro's box, UTF-8 or ASCII, coloured or not, wrapped at 40 columns or not: the same one line, status 2."""
+    assert usage_error("ppo_ofe.py", "--actor-input", "foo", out=out, columns=columns) == (
+        "ppo_ofe.py: error: invalid choice 'foo' for argument '--actor-input'. Expected one of ('z_o', 'obs'); "
+        "see ppo_ofe.py --help\n", 2)
+
+
+@pytest.mark.parametrize("script, argv, line", [
+    ("sac_ofe.py", ["--ofe-layer", "6"], "Unrecognized options: --ofe-layer, 6 (perhaps you meant --ofe-layers or "
+                                         "--ofe-lr)"),
+    ("td3_ofe.py", ["--total-timesteps", "1e3"],
+     "Error parsing --total-timesteps: invalid literal for int() with base 10: '1e3'"),
+    ("ml_sac.py", ["--env-id"], "Missing value for argument '--env-id'. Expected 1 values"),
+    ("arch_search.py", ["--nope"], "Unrecognized options: --nope"),
+    ("evaluate.py", [], "Missing from {path}: RUN_DIR"),  # tyro names the script as it was called
+])
+def test_each_kind_of_usage_error_is_one_line(script, argv, line):
+    line = line.replace("{path}", os.path.join(ROOT, script))  # runpy calls it by its path
+    assert usage_error(script, *argv) == (f"{script}: error: {line}; see {script} --help\n", 2)
+
+
+def test_text_that_is_not_a_box_comes_back_in_one_line():
+    assert ru.usage_error_line("something\n  went wrong\n") == "something went wrong"
