@@ -8,7 +8,7 @@ pre-trained on the random phase's transitions, kept apart. This is the order of 
 
     python ppo_ofe.py --env-id Walker2d-v4 --ofe-layers 6
     python ppo_ofe.py --env-id Hopper-v4 --no-ofe          # PPO on raw observations
-    python ppo_ofe.py --env-id Hopper-v4 --ofe-units 60    # or --ofe-updates-per-rollout 256: the README's options
+    python ppo_ofe.py --env-id Hopper-v4 --ofe-units 60    # one of the README's three options for PPO (OFE)
 """
 
 import math
@@ -129,7 +129,7 @@ class Args:
     as in the release)"""
     ofe_updates_per_rollout: int | None = None
     """auxiliary updates after each rollout, before PPO's epochs (None: --horizon, as in the release); 256 is one
-    of the README's two options: the features drift less and PPO (OFE) matched PPO on Hopper and Walker2d"""
+    of the README's three options: the features drift less and PPO (OFE) matched PPO on Hopper and Walker2d"""
     ofe_pretrain_normalized: bool = False
     """fit the normaliser to the random phase's observations, then pre-train the OFENet on normalised ones (the
     release pre-trains on raw observations and then feeds normalised ones)"""
