@@ -64,14 +64,15 @@ def one_line_errors(main):
     return wrapped
 
 
-def cli(args_class):
+def cli(args_class, config=(tyro.conf.FlagCreatePairsOff,), **tyro_kwargs):
     """Parse the command line into `args_class` with tyro, and print tyro's boxed usage error (a bad choice, a value
     that does not parse, an unknown or missing flag) as one line: '<script>: error: <what tyro says>; see <script>
-    --help' (status 2, tyro's). --help and a good command line behave as tyro's."""
+    --help' (status 2, tyro's). --help and a good command line behave as tyro's. The harness's tools pass their
+    own `config`, `args` or `description`."""
     prog, captured = os.path.basename(sys.argv[0]), io.StringIO()
     try:
         with contextlib.redirect_stderr(captured):
-            args = tyro.cli(args_class, config=(tyro.conf.FlagCreatePairsOff,))
+            args = tyro.cli(args_class, config=config, **tyro_kwargs)
     except SystemExit as e:
         if e.code in (0, None):
             sys.stderr.write(captured.getvalue())
@@ -103,7 +104,7 @@ def usage_error_line(box: str) -> str:
 
     def parts(section):  # its prose (after the box's 1-space margin) and its arguments' names (indented 4)
         prose = " ".join(row.strip() for row in section if row.strip() and not row.startswith("  "))
-        return prose, [row.split()[0] for row in section if re.match(r" {5}\S", row)]
+        return prose, [row.split()[0].rstrip(",") for row in section if re.match(r" {5}\S", row)]  # "--a, --no-a"
 
     prose, names = parts(sections[0])
     line = " ".join([prose.rstrip(".")] + [", ".join(names)] * bool(names))

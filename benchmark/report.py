@@ -154,6 +154,15 @@ def read_json(path: str) -> dict:
         return json.load(f)
 
 
+def cli(args_class, **tyro_kwargs):
+    """A harness tool's flags, parsed as the scripts' are: tyro's usage errors in one line (run_utils.cli, imported
+    only here: it brings torch, which the harness's own work does not need)."""
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    import run_utils
+
+    return run_utils.cli(args_class, **tyro_kwargs)
+
+
 @functools.cache
 def t_quantile(level: float, df: int) -> float:
     """The t with P(|T| < t) = level for Student's t with `df` degrees of freedom (a whole number).
@@ -581,4 +590,4 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(tyro.cli(Args, description=__doc__.split("\n\n")[0], config=(tyro.conf.FlagCreatePairsOff,))))
+    sys.exit(main(cli(Args, description=__doc__.split("\n\n")[0])))

@@ -422,8 +422,8 @@ def parse(argv: list) -> Args:
     for name in named:
         if name not in suites.SUITES:
             fail(f"unknown suite {name!r}; the suites are: {', '.join(suites.SUITES)}")
-    args = tyro.cli(Args, args=argv[:split], config=(tyro.conf.FlagCreatePairsOff,),
-                    description=__doc__.split("\n\n")[0] + " Flags after `--` are added to every run's command.")
+    args = report.cli(Args, args=argv[:split],
+                      description=__doc__.split("\n\n")[0] + " Flags after `--` are added to every run's command.")
     args.extra = tuple(argv[split + 1:])
     return args
 

@@ -25,8 +25,6 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 
-import tyro
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)  # this tree's ofenet package, installed or not
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -256,7 +254,7 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    cli = tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,))
+    cli = report.cli(Args)
     try:
         sys.exit(main(cli))
     except KeyboardInterrupt:  # Ctrl-C: each finished run's files are on disk; the run under way has no checkpoint

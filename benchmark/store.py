@@ -85,4 +85,4 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(tyro.cli(Args)))
+    sys.exit(main(report.cli(Args, config=())))  # tyro's own flag pairs, as before

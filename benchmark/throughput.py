@@ -222,4 +222,4 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(tyro.cli(Args, config=(tyro.conf.FlagCreatePairsOff,))))
+    sys.exit(main(report.cli(Args)))

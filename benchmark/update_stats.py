@@ -127,4 +127,4 @@ def main(args: Args) -> list:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(report.cli(Args, config=()))  # tyro's own flag pairs, as before

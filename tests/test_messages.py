@@ -112,10 +112,17 @@ def test_a_usage_error_is_one_line_in_any_box(out, columns):
     ("ml_sac.py", ["--env-id"], "Missing value for argument '--env-id'. Expected 1 values"),
     ("arch_search.py", ["--nope"], "Unrecognized options: --nope"),
     ("evaluate.py", [], "Missing from {path}: RUN_DIR"),  # tyro names the script as it was called
+    ("benchmark/run.py", ["--suite", "quick", "--worker", "2"],
+     "Unrecognized options: --worker, 2 (perhaps you meant --workers)"),
+    ("benchmark/report.py", [], "Missing from {path}: RESULTS_DIR"),
+    ("benchmark/update_stats.py", ["runs", "--tag", "x"], "Unrecognized options: --tag, x (perhaps you meant --tags)"),
+    ("benchmark/throughput.py", ["--bogus"], "Unrecognized options: --bogus"),
+    ("benchmark/store.py", ["--git-ad"], "Unrecognized options: --git-ad (perhaps you meant --git-add)"),
 ])
 def test_each_kind_of_usage_error_is_one_line(script, argv, line):
-    line = line.replace("{path}", os.path.join(ROOT, script))  # runpy calls it by its path
-    assert usage_error(script, *argv) == (f"{script}: error: {line}; see {script} --help\n", 2)
+    """The scripts' and the harness tools' alike (sb3_check.py's is report.cli too, with SB3 to import)."""
+    line, prog = line.replace("{path}", os.path.join(ROOT, script)), os.path.basename(script)  # runpy: by its path
+    assert usage_error(script, *argv) == (f"{prog}: error: {line}; see {prog} --help\n", 2)
 
 
 def test_text_that_is_not_a_box_comes_back_in_one_line():
