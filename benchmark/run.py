@@ -16,11 +16,13 @@ suite's would fill about 160 GiB.
 """
 
 import contextlib
+import glob
 import heapq
 import importlib
 import json
 import os
 import shlex
+import statistics
 import sys
 import time
 import warnings
@@ -68,6 +70,24 @@ def fail(message: str):
     raise SystemExit(f"run.py: error: {message}")
 
 
+def measured_sps(results_dir: str, cpu: str) -> dict:
+    """{(task, method): the median SPS of its finished runs in the suite's folder that ran on this CPU model}, from
+    the run_summary.json each stored run has: a CPU model name can cover machines of several speeds (this
+    project's AMD EPYC ran twice as fast on some days), the runs beside are this machine's own."""
+    speeds = {}
+    for path in glob.glob(os.path.join(results_dir, "*", "*", "seed*", "run_summary.json")):
+        try:
+            summary = report.read_json(path)
+            sps, same_cpu = float(summary["sps"]), summary["cpu"] == cpu
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # a summary that cannot be read is no measurement; the table's figure stands
+        if same_cpu and sps > 0:
+            method_dir = os.path.dirname(os.path.dirname(path))
+            speeds.setdefault((os.path.basename(os.path.dirname(method_dir)), os.path.basename(method_dir)),
+                              []).append(sps)
+    return {key: statistics.median(values) for key, values in speeds.items()}
+
+
 def results_folder(args: Args) -> str:
     return os.path.abspath(args.results_dir or os.path.join(launch.ROOT, "benchmark", "results", args.suite))
 
@@ -110,6 +130,7 @@ def plan(args: Args) -> list:
         check_env(env_id)
     steps = args.total_timesteps or suite.total_timesteps
     cpu, runs = report.cpu_name(), []  # the estimate takes this CPU model's measured speeds where it has them
+    measured = measured_sps(results_folder(args), cpu)  # and the suite's own finished runs' on it, before those
     for env_id in args.envs or suite.envs:
         for key in args.methods or suite.methods:
             method = suites.METHODS[key]
@@ -128,7 +149,8 @@ def plan(args: Args) -> list:
                 runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
                              "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
                              "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,
-                             "cost_s": steps / suites.estimated_sps(method, cpu), "flags": flags,
+                             "cost_s": steps / measured.get((env_id, key), suites.estimated_sps(method, cpu)),
+                             "measured": (env_id, key) in measured, "flags": flags,
                              "random_steps": suites.random_steps(method.script, flags)})
     # Refused here, not scaled to the budget: the random phase is part of what a suite compares, and a run
     # that is all random phase would only fail, once per run.
@@ -372,6 +394,11 @@ def speed_note(cpu: str) -> str:
             "several-fold (docs/harness.md)")
 
 
+def measured_note(todo: list) -> str:
+    known = sum(run["measured"] for run in todo)
+    return f"; {known} of them at the speed of the same task and method's finished runs on this CPU" if known else ""
+
+
 def main(args: Args) -> int:
     runs = plan(args)
     results_dir = results_folder(args)
@@ -392,7 +419,7 @@ def main(args: Args) -> int:
     print(f"suite {args.suite}: {plural(len(runs), 'run')}, {len(runs) - len(todo) - elsewhere} finished already, "
           + (f"{elsewhere} running in another process (left to it), " if elsewhere else "") + f"{len(todo)} to run "
           f"(about {hours:.1f} CPU-hours, {wall:.1f} h on {plural(workers, 'worker')}"
-          f"{speed_note(report.cpu_name())}); "
+          f"{speed_note(report.cpu_name())}{measured_note(todo)}); "
           f"{disk_text(todo, states, workers, args.keep_checkpoints)}", flush=True)
     if args.dry_run:  # what will run, quoted to paste into a shell
         for run in runs:

@@ -251,17 +251,42 @@ def test_a_plan_piped_into_head_ends_without_a_traceback():
     assert "Traceback" not in err and "BrokenPipeError" not in err, err[-2000:]
 
 
-def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_another_machine():
+def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_another_machine(tmp_path):
     assert harness_module.speed_note(suites.EST_CPU) == "" and harness_module.speed_note("AMD EPYC") == ""
     note = harness_module.speed_note("Zen 9 Engineering Sample")
     assert suites.EST_CPU in note and "Zen 9 Engineering Sample" in note
     ppo, sac = suites.METHODS["ppo-ofe"], suites.METHODS["sac"]
     assert suites.estimated_sps(ppo, "AMD EPYC") == 110 and suites.estimated_sps(ppo) == 200
     assert suites.estimated_sps(sac, "AMD EPYC") == 36 and suites.estimated_sps(sac, "Zen 9 Engineering Sample") == 90
-    # the plan's costs are this machine's: 150k steps of PPO (OFE) at its CPU's speed
-    runs = harness_module.plan(harness_module.parse(["--suite", "ppo-arms", "--methods", "ppo-ofe", "--seeds", "1"]))
+    # the plan's costs are this machine's: 150k steps of PPO (OFE) at its CPU's speed (a folder of no runs)
+    runs = harness_module.plan(harness_module.parse(["--suite", "ppo-arms", "--methods", "ppo-ofe", "--seeds", "1",
+                                                     "--results-dir", str(tmp_path)]))
     assert runs[0]["cost_s"] == pytest.approx(150_000 / suites.estimated_sps(ppo, report.cpu_name()))
 
+
+
+def test_the_estimate_takes_the_suites_finished_runs_speed_on_this_cpu(tmp_path):
+    """A CPU model's table figure can be off twice over (the AMD EPYC ran at two speeds): a task and method's
+    finished runs in the suite's folder, on this CPU model, give their median SPS instead."""
+    def summary(env_id, seed, text):
+        path = tmp_path / env_id / "ppo-ofe" / f"seed{seed}" / "run_summary.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(text)
+
+    cpu = report.cpu_name()
+    summary("Hopper-v4", 7, json.dumps({"sps": 300.0, "cpu": cpu}))
+    summary("Hopper-v4", 8, json.dumps({"sps": 800.0, "cpu": cpu}))  # the median, not the mean (500)
+    summary("Hopper-v4", 9, json.dumps({"sps": 400.0, "cpu": cpu}))
+    summary("Hopper-v4", 10, json.dumps({"sps": 1.0, "cpu": "another CPU"}))  # not this machine's
+    summary("Walker2d-v4", 7, "{not json")  # no measurement: the table's figure stands
+    runs = harness_module.plan(harness_module.parse(["--suite", "ppo-arms", "--methods", "ppo-ofe", "--seeds", "1",
+                                                     "--results-dir", str(tmp_path)]))
+    cost = {run["env_id"]: run["cost_s"] for run in runs}
+    table = suites.estimated_sps(suites.METHODS["ppo-ofe"], cpu)
+    assert cost == pytest.approx({"Hopper-v4": 150_000 / 400.0, "Walker2d-v4": 150_000 / table})
+    assert harness_module.measured_note(runs) == (
+        "; 1 of them at the speed of the same task and method's finished runs on this CPU")
+    assert harness_module.measured_note([run for run in runs if run["env_id"] == "Walker2d-v4"]) == ""
 
 def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path):
     proc = harness("--suite", "paper", "--dry-run", "--results-dir", tmp_path)
