@@ -82,9 +82,8 @@ def measured_sps(results_dir: str, cpu: str) -> dict:
         except (OSError, ValueError, KeyError, TypeError):
             continue  # a summary that cannot be read is no measurement; the table's figure stands
         if same_cpu and sps > 0:
-            method_dir = os.path.dirname(os.path.dirname(path))
-            speeds.setdefault((os.path.basename(os.path.dirname(method_dir)), os.path.basename(method_dir)),
-                              []).append(sps)
+            env_id, method = os.path.relpath(path, results_dir).split(os.sep)[:2]
+            speeds.setdefault((env_id, method), []).append(sps)
     return {key: statistics.median(values) for key, values in speeds.items()}
 
 
