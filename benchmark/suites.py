@@ -58,6 +58,11 @@ METHODS = {
     "sac-no-bn": Method("SAC no-bn", "sac_ofe.py", ("--no-bn",), "SAC"),
     "sac-same-params": Method("SAC same-params", "sac_ofe.py", ("--same-params",), "SAC"),
     "sac-freeze-ofe": Method("SAC freeze-ofe", "sac_ofe.py", ("--freeze-ofe",), "SAC"),
+    # Issue 39: the authors' release keeps SAC's temperature fixed (reward scale 5, alpha 0.2 in today's terms); ours
+    # tunes it from 1.0. The same pair with the release's fixed temperature: does OFE / raw move towards its 0.88x?
+    "sac-ofe-alpha0.2": Method("SAC (OFE) alpha 0.2", "sac_ofe.py", ("--no-autotune", "--alpha", "0.2"), "SAC", "ofe"),
+    "sac-alpha0.2": Method("SAC alpha 0.2", "sac_ofe.py", ("--no-ofe", "--no-autotune", "--alpha", "0.2"), "SAC", "raw",
+                           ofe_depth=False),
 }
 # Issue 19: z_o's width (the default adds 240 units). 60 (6 layers of 10) reached PPO on Hopper and Walker2d at 300k;
 # 64 is the nearest width that HalfCheetah's 8 layers divide (8 of 8), for `ppo-cheetah`.
@@ -110,6 +115,11 @@ SUITES = {
     "short": Suite("SAC (OFE) against SAC on Hopper, Walker2d, HalfCheetah and Ant (111-d), 50k steps, 3 seeds",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4"), ("sac-ofe", "sac"), 3, 50_000,
                    window=10_000, checkpoint_frequency=10_000),
+    # Issue 39, item 1: the `short` suite's settings with the release's fixed temperature, on the two tasks where
+    # SAC (OFE) trailed SAC at 50k.
+    "short-alpha": Suite("the `short` suite's SAC (OFE) and SAC with a fixed alpha 0.2, Walker2d-v4 and Ant-v4 (111-d)",
+                         ("Walker2d-v4", "Ant-v4"), ("sac-ofe-alpha0.2", "sac-alpha0.2"), 3, 50_000,
+                         window=10_000, checkpoint_frequency=10_000),
     "ppo": Suite("PPO (OFE) against PPO on Hopper-v4, Walker2d-v4 and HalfCheetah-v4, 300k steps: about 6 CPU-hours",
                  ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
     "ppo-diagnosis": Suite("PPO (OFE) on Hopper-v4: frozen features, standardised features, a smaller step; 150k steps",
