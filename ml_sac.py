@@ -12,7 +12,6 @@ which --freeze-model gives), it feeds z_o to the SAC actor and z_oa to the criti
 import copy
 import math
 import os
-import time
 from dataclasses import asdict, dataclass
 from typing import Annotated
 
@@ -376,9 +375,8 @@ def main(args: Args) -> str:
 
         # learn: pre-train the model network on the random-phase transitions, then one model and one SAC update a step
         if step == args.learning_starts and args.ml_pretrain_steps:
-            t0 = time.time()
-            losses = [agent.aux_update(rb.sample(args.ml_batch_size)) for _ in range(args.ml_pretrain_steps)]
-            run.log_pretraining(step, losses, time.time() - t0, "the model network", "model")
+            run.pretrain(step, args.ml_pretrain_steps, lambda: agent.aux_update(rb.sample(args.ml_batch_size)),
+                         "the model network", "model")
         if step > args.learning_starts:
             if not args.freeze_model:
                 aux = {"aux_loss": agent.aux_update(rb.sample(args.ml_batch_size))}
@@ -391,6 +389,7 @@ def main(args: Args) -> str:
         if step % args.eval_frequency == 0 or step == args.total_timesteps:
             aux_loss = eval_means.pop().get("aux_loss", "")
             run.evaluate(step, lambda o: agent.act(o, deterministic=True), eval_envs, aux_loss, aux_name="model loss")
+        run.heartbeat(step)
         if terminated or truncated:
             run.log_episode(step, info["episode"]["r"], info["episode"]["l"])
             episode += 1

@@ -14,7 +14,6 @@ pre-trained on the random phase's transitions, kept apart. This is the order of 
 import math
 import os
 import sys
-import time
 from dataclasses import asdict, dataclass
 from typing import Annotated, Literal
 
@@ -680,12 +679,10 @@ def main(args: Args) -> str:
         step += args.num_envs
         evaluate_if_due(step - args.num_envs)
     if random_steps and not args.resume:  # on unnormalised observations, as in the release
-        t0 = time.time()
         if args.ofe_pretrain_normalized:  # the scale the OFENet will see in the rollouts, from its first update on
             agent.normalizer.update(pretrain_rb.data[: pretrain_rb.size, :obs_dim])
-        losses = [agent.aux_update(pretrain_rb.sample(args.ofe_pretrain_batch_size),
-                                   normalize=args.ofe_pretrain_normalized) for _ in range(args.ofe_pretrain_steps)]
-        run.log_pretraining(step, losses, time.time() - t0)
+        run.pretrain(step, args.ofe_pretrain_steps, lambda: agent.aux_update(
+            pretrain_rb.sample(args.ofe_pretrain_batch_size), normalize=args.ofe_pretrain_normalized))
 
     while step < args.total_timesteps:
         # one rollout of the current policy, OFENet and normaliser
@@ -708,6 +705,7 @@ def main(args: Args) -> str:
                 roll[k].append(v)
             step += args.num_envs
             evaluate_if_due(step - args.num_envs)
+            run.heartbeat(step)
         # the rollout's last step bootstraps from V(o_T) where its episode goes on
         roll["bootstrap"][-1] = torch.where(roll["ended"][-1], roll["bootstrap"][-1], agent.value(obs))
         roll = {k: torch.stack(v) for k, v in roll.items()}

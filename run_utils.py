@@ -19,6 +19,7 @@ import os
 import random
 import re
 import secrets
+import shlex
 import shutil
 import subprocess
 import sys
@@ -470,6 +471,7 @@ def write_video(path: str, frames: list, fps: int):
 
 
 # ---------------- the run directory ----------------
+PROGRESS_S = 30.0  # the longest a run goes without a line of progress
 RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
 CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
 # Arguments that may change when a run is resumed; every other one must match the checkpoint's.
@@ -689,6 +691,7 @@ class Run:
             print(f"resuming from step {step} (the checkpoint's) to {self.args['total_timesteps']}", flush=True)
         self.learning_starts = learning_starts
         self.t_start, self.t_interval, self.step_interval = time.time() - self.wall_time, time.time(), step
+        self.t_line, self.step_line = time.time(), step  # the last progress line, for heartbeat()
 
     def start_wandb(self, resumed: bool):
         """wandb.init with an id of our own (wandb.util.generate_id is gone from wandb 0.31), kept in wandb_id.txt
@@ -726,11 +729,39 @@ class Run:
         self.writer.add_scalar("charts/episodic_return", episodic_return, step)
         self.writer.add_scalar("charts/episodic_length", length, step)
 
+    def pretrain(self, step: int, updates: int, update, name: str = "the OFENet", loss: str = "aux") -> list:
+        """`updates` calls of `update()` (each returns its loss tensor) at `step`, with a progress line every tenth
+        of them or every PROGRESS_S seconds, whichever comes first: 10,000 updates take minutes on a busy CPU."""
+        t0 = last = time.time()
+        tenth, losses = max(1, updates // 10), []
+        for i in range(1, updates + 1):
+            losses.append(update())
+            now = time.time()
+            if i < updates and (i % tenth == 0 or now - last >= PROGRESS_S):
+                eta = (updates - i) * (now - t0) / i
+                print(f"pre-training {name}: {i}/{updates} updates, {loss} loss {losses[-1].item():.4g} | "
+                      f"{now - t0:.0f} s, ETA {eta:.0f} s", flush=True)
+                last = now
+        self.log_pretraining(step, losses, time.time() - t0, name, loss)
+        self.t_line = time.time()
+        return losses
+
     def log_pretraining(self, step: int, losses: list, seconds: float, name: str = "the OFENet", loss: str = "aux"):
         if losses:
             self.writer.add_scalar("losses/aux_loss", losses[-1].item(), step)
             print(f"pre-trained {name}: {len(losses)} updates, {loss} loss {losses[0].item():.4g} -> "
                   f"{losses[-1].item():.4g} in {seconds:.0f} s", flush=True)
+
+    def heartbeat(self, step: int):
+        """A progress line when none was printed for PROGRESS_S seconds (evaluations may be far apart): call it every
+        step; it reads the clock and nothing else."""
+        now = time.time()
+        if now - self.t_line < PROGRESS_S:
+            return
+        sps = (step - self.step_line) / (now - self.t_line)
+        eta = time.strftime("%H:%M:%S", time.gmtime((self.args["total_timesteps"] - step) / max(sps, 1e-9)))
+        print(f"step {step}/{self.args['total_timesteps']} | {sps:.0f} SPS | ETA {eta}", flush=True)
+        self.t_line, self.step_line = now, step
 
     def eval_seeds(self, step: int, episodes: int) -> list:
         """The seeds of the evaluation at `step`: evaluate.py --check replays them."""
@@ -766,6 +797,7 @@ class Run:
         print(f"step {step}/{self.args['total_timesteps']} | {sps:.0f} SPS | step score {row['return_mean']:.1f}"
               f"{aux_text} | ETA {eta}", flush=True)
         self.t_interval, self.step_interval = time.time(), step
+        self.t_line, self.step_line = self.t_interval, step
 
     def checkpoint_due(self, step: int) -> bool:
         """Whether a checkpoint falls at `step` (the first boundary after every --checkpoint-frequency steps)."""
@@ -796,4 +828,6 @@ class Run:
         for env in envs:
             env.close()
         release_run_lock(self.dir)
+        model_path = os.path.join(self.dir, "model.pt")
+        print(f"done: {model_path}; score it again with: python evaluate.py {shlex.quote(self.dir)}", flush=True)
         return self.dir

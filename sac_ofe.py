@@ -12,7 +12,6 @@ the twin critics read z_oa. Flags select the raw baseline and the ablations of F
 import copy
 import math
 import os
-import time
 from dataclasses import asdict, dataclass
 from typing import Annotated, Literal
 
@@ -501,9 +500,7 @@ def main(args: Args) -> str:
 
         # learn: pre-train the OFENet once on the random-phase transitions, then one aux and one agent update a step
         if step == args.learning_starts and agent.learn_aux and args.ofe_pretrain_steps:
-            t0 = time.time()
-            losses = [agent.aux_update(rb.sample(args.ofe_batch_size)) for _ in range(args.ofe_pretrain_steps)]
-            run.log_pretraining(step, losses, time.time() - t0)
+            run.pretrain(step, args.ofe_pretrain_steps, lambda: agent.aux_update(rb.sample(args.ofe_batch_size)))
         if step > args.learning_starts:
             if agent.learn_aux and not args.freeze_ofe:
                 aux = {"aux_loss": agent.aux_update(rb.sample(args.ofe_batch_size))}
@@ -517,6 +514,7 @@ def main(args: Args) -> str:
             aux_loss = eval_means.pop().get("aux_loss", "")
             run.evaluate(step, lambda o: agent.act(o, deterministic=True), eval_envs, aux_loss,
                          lambda: rb.next_obs()[:, :target_dim].var(0).mean().item())
+        run.heartbeat(step)
         if terminated or truncated:
             run.log_episode(step, info["episode"]["r"], info["episode"]["l"])
             episode += 1
