@@ -415,16 +415,21 @@ class RunningMeans:
 
 
 # ---------------- evaluation and video ----------------
-def evaluate(policy, envs: list, seeds: list, videos: dict | None = None):
+def evaluate(policy, envs: list, seeds: list, videos: dict | None = None, record: list | None = None):
     """Returns and lengths of one episode per env with `policy` (a batch of observations -> a batch of actions),
-    all envs stepped together. `videos` maps env indices (envs made with render=True) to the mp4 files to film."""
+    all envs stepped together. `videos` maps env indices (envs made with render=True) to the mp4 files to film.
+    `record`, a list, receives each episode's transitions as a dict of arrays (obs, act, rew, next_obs, term)."""
     obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
     returns, lengths, running = np.zeros(len(envs)), np.zeros(len(envs), dtype=int), np.ones(len(envs), dtype=bool)
     frames = {i: [envs[i].render()] for i in videos or {}}
+    steps = [[] for _ in envs]  # (obs, act, rew, next_obs, term) of each env's episode, when recorded
     while running.any():
         idx = np.flatnonzero(running)
         for i, action in zip(idx, policy(obs[idx])):
+            before = obs[i].copy()
             obs[i], reward, terminated, truncated, _ = envs[i].step(action)
+            if record is not None:
+                steps[i].append((before, np.asarray(action), reward, obs[i].copy(), terminated))
             returns[i] += reward
             lengths[i] += 1
             running[i] = not (terminated or truncated)
@@ -432,7 +437,19 @@ def evaluate(policy, envs: list, seeds: list, videos: dict | None = None):
                 frames[i].append(envs[i].render())
     for i, path in (videos or {}).items():
         write_video(path, frames[i], fps=envs[i].metadata.get("render_fps", 30))
+    if record is not None:
+        record.extend({k: np.array(v, dtype=np.float32) for k, v in zip(("obs", "act", "rew", "next_obs", "term"),
+                                                                        zip(*episode))} for episode in steps)
     return returns, lengths
+
+
+def discounted_returns(rew: np.ndarray, gamma: float) -> np.ndarray:
+    """The discounted return from each step of one episode to its end."""
+    out, g = np.zeros(len(rew)), 0.0
+    for t in range(len(rew) - 1, -1, -1):
+        g = rew[t] + gamma * g
+        out[t] = g
+    return out
 
 
 def video_backend() -> str | None:
@@ -767,14 +784,20 @@ class Run:
         """The seeds of the evaluation at `step`: evaluate.py --check replays them."""
         return [seed_for(self.args["seed"], 1, step, i) for i in range(episodes)]
 
-    def evaluate(self, step: int, policy, envs: list, aux_loss="", aux_target=None, aux_name: str = "aux loss"):
+    def evaluate(self, step: int, policy, envs: list, aux_loss="", aux_target=None, aux_name: str = "aux loss",
+                 diagnose=None):
         """Score `policy` on one seeded episode per env, write the row and the progress line. The SPS is the
-        training's alone; `aux_target`, when given, computes the variance of the auxiliary task's target."""
+        training's alone; `aux_target`, when given, computes the variance of the auxiliary task's target;
+        `diagnose`, when given, maps the evaluation's episodes (evaluate()'s `record`) to scalars for TensorBoard's
+        diagnostics/ (transitions no update has seen)."""
         now = time.time()
         sps = (step - self.step_interval) / (now - self.t_interval)
         film = self.args.get("capture_video") and not self.video_off
         videos = {0: os.path.join(self.dir, "videos", f"step{step}.mp4")} if film else None
-        returns, lengths = evaluate(policy, envs, self.eval_seeds(step, len(envs)), videos)
+        episodes = [] if diagnose else None
+        returns, lengths = evaluate(policy, envs, self.eval_seeds(step, len(envs)), videos, episodes)
+        for k, v in (diagnose(episodes) if diagnose else {}).items():
+            self.writer.add_scalar(f"diagnostics/{k}", v, step)
         row = {"global_step": step, "return_mean": float(returns.mean()), "return_std": float(returns.std()),
                "length_mean": float(lengths.mean()), "aux_loss": aux_loss, "sps": sps,
                "wall_time_s": time.time() - self.t_start}

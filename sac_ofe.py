@@ -393,7 +393,8 @@ class Agent:
         a_pi, logp = self.actor.sample(z_o)
         q_pi = self.qf(self.feats.encode_action(z_o, a_pi)).min(0).values
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
-        return (alpha * logp - q_pi).mean(), alpha_loss
+        stats = {"entropy": -logp.detach().mean(), "q_pi": q_pi.detach().mean()}  # the policy's entropy, its mean Q
+        return (alpha * logp - q_pi).mean(), alpha_loss, stats
 
     def update(self, batch):
         """One SAC step on OFENet features: critics first, then the actor; returns the losses as tensors."""
@@ -403,14 +404,34 @@ class Agent:
         self.q_optimizer.step()
 
         with ru.frozen(self.qf, self.feats):  # the actor's loss needs dQ/da only, not the weights' gradients
-            actor_loss, alpha_loss = self.actor_loss(z_o)
+            actor_loss, alpha_loss, stats = self.actor_loss(z_o)
         self.actor_optimizer.zero_grad(set_to_none=True)
         (actor_loss + alpha_loss if self.args.autotune else actor_loss).backward()
         self.actor_optimizer.step()
 
         with torch.no_grad():
             torch._foreach_lerp_(list(self.qf_target.parameters()), list(self.qf.parameters()), self.args.tau)
-        return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": self.log_alpha.detach().exp()}
+        return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach(), "alpha": self.log_alpha.detach().exp(),
+                **stats}
+
+    @torch.no_grad()
+    def diagnose(self, episodes: list) -> dict:
+        """What tells curves apart, on an evaluation's episodes (no update has seen them): the auxiliary loss on
+        them (eval-mode BatchNorm, as the agent's features), and the critics' mean Q of their state-action pairs
+        beside the discounted return that followed (over-estimation when Q is the larger)."""
+        t = lambda k: torch.as_tensor(np.concatenate([e[k] for e in episodes]), device=self.device)
+        obs, act, next_obs = t("obs"), t("act"), t("next_obs")
+        out = {}
+        if self.learn_aux:
+            out["heldout_aux_loss"] = self.feats.aux_loss(obs, act, next_obs).item()
+        # A time-out cuts the return short: keep the steps whose cut-off tail weighs under gamma^300 (0.05 at 0.99).
+        keep = np.concatenate([np.ones(len(e["rew"]), bool) if e["term"][-1] else
+                               np.arange(len(e["rew"]), 0, -1) >= 300 for e in episodes])
+        if keep.any():
+            g = np.concatenate([ru.discounted_returns(e["rew"], self.args.gamma) for e in episodes])
+            q = self.qf(self.feats.encode_action(self.feats.encode_obs(obs), act)).min(0).values.cpu().numpy()
+            out["q_eval"], out["return_eval"] = float(q[keep].mean()), float(g[keep].mean())
+        return out
 
     def modules(self):
         return {"feats": self.feats, "actor": self.actor, "qf": self.qf, "qf_target": self.qf_target}
@@ -513,7 +534,8 @@ def main(args: Args) -> str:
         if step % args.eval_frequency == 0 or step == args.total_timesteps:
             aux_loss = eval_means.pop().get("aux_loss", "")
             run.evaluate(step, lambda o: agent.act(o, deterministic=True), eval_envs, aux_loss,
-                         lambda: rb.next_obs()[:, :target_dim].var(0).mean().item())
+                         lambda: rb.next_obs()[:, :target_dim].var(0).mean().item(),
+                         diagnose=agent.diagnose)
         run.heartbeat(step)
         if terminated or truncated:
             run.log_episode(step, info["episode"]["r"], info["episode"]["l"])
