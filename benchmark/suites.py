@@ -120,6 +120,11 @@ SUITES = {
     "short-alpha": Suite("the `short` suite's SAC (OFE) and SAC with a fixed alpha 0.2, Walker2d-v4 and Ant-v4 (111-d)",
                          ("Walker2d-v4", "Ant-v4"), ("sac-ofe-alpha0.2", "sac-alpha0.2"), 3, 50_000,
                          window=10_000, checkpoint_frequency=10_000),
+    # Issue 39, item 2: the paper's main claim where it is largest, at the budget recent papers report first (TD7's
+    # 300k): the paper's depth, 10k random steps, 10k pre-training updates, an evaluation of 10 episodes every 5k
+    # steps; actual score over the last 50k steps.
+    "medium": Suite("SAC (OFE) against SAC on Walker2d-v4 and Ant-v4 (111-d), 300k steps, 3 seeds",
+                    ("Walker2d-v4", "Ant-v4"), ("sac-ofe", "sac"), 3, 300_000, window=50_000),
     "ppo": Suite("PPO (OFE) against PPO on Hopper-v4, Walker2d-v4 and HalfCheetah-v4, 300k steps: about 6 CPU-hours",
                  ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
     "ppo-diagnosis": Suite("PPO (OFE) on Hopper-v4: frozen features, standardised features, a smaller step; 150k steps",
