@@ -4,6 +4,7 @@
     python benchmark/throughput.py --scaling              # SPS against observation size, OFENet depth and width
     python benchmark/throughput.py --cleanrl-dir ../cleanrl   # CleanRL's SAC side by side, as the reference
     python benchmark/throughput.py --quick                # a few seconds per config (CI runs this)
+    python benchmark/throughput.py --threads-table        # 1 or 2 torch threads, alone and beside other runs
 
 Each config runs as a subprocess of the script itself, as a person would run it, with evaluation out
 of the timed interval: the script's evaluations.csv gives the SPS of an interval that holds learning
@@ -13,6 +14,7 @@ interleaved, --repeats times, and the median is reported; ratios compare medians
 Absolute figures belong to the machine that printed them.
 """
 
+import contextlib
 import csv
 import io
 import json
@@ -51,6 +53,11 @@ class Args:
     """--no-compile leaves out the --compile configurations (by default they are timed too)"""
     scaling: bool = False
     """time sac_ofe.py against observation size, OFENet depth and OFENet width instead"""
+    threads_table: bool = False
+    """time sac_ofe.py with 1 and 2 torch threads (OpenMP's default wait, and a passive one), alone and beside the
+    --beside runs: the busy machine a user's run meets (each run's own --threads is left out of it)"""
+    beside: tuple[int, ...] = (0, 1)
+    """for --threads-table: how many one-thread trainings run beside the timed one"""
     cleanrl_dir: str | None = None
     """a CleanRL checkout: time its cleanrl/sac_continuous_action.py on the same task, side by side"""
     cuda: bool = False
@@ -101,13 +108,48 @@ def measure_script(cfg: dict, args: Args) -> tuple:
             pretrain = "--ml-pretrain-steps" if script == "ml_sac.py" else "--ofe-pretrain-steps"
             common += ["--learning-starts", str(steps), pretrain, "100", "--total-timesteps", str(3 * steps),
                        "--eval-frequency", str(steps)]
-        env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), PYTHONWARNINGS="ignore")
-        code, peak, output = run_child([sys.executable, os.path.join(ROOT, script), *common], env, ROOT)
+        threads = cfg.get("threads", args.threads)
+        common[common.index("--threads") + 1] = str(threads)
+        env = dict(os.environ, OMP_NUM_THREADS=str(threads), PYTHONWARNINGS="ignore", **cfg.get("env", {}))
+        with load_beside(cfg.get("beside", 0), tmp):
+            code, peak, output = run_child([sys.executable, os.path.join(ROOT, script), *common], env, ROOT)
         if code != 0:
             raise RuntimeError(f"{script} {' '.join(common)} exited {code}:\n{output[-1500:]}")
         with open(os.path.join(tmp, "run", "evaluations.csv")) as f:
             rows = list(csv.DictReader(f))
         return float(rows[2]["sps"]), peak
+
+
+@contextlib.contextmanager
+def load_beside(runs: int, tmp: str):
+    """`runs` one-thread SAC (OFE) trainings on Hopper-v4, in their learning phase from a few seconds on, killed
+    after the block: the other work of a busy machine."""
+    cmd = [sys.executable, os.path.join(ROOT, "sac_ofe.py"), "--threads", "1", "--learning-starts", "1000",
+           "--ofe-pretrain-steps", "100", "--checkpoint-frequency", "0", "--eval-frequency", "1000000"]
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONWARNINGS="ignore")
+    procs = [subprocess.Popen(cmd + ["--output-dir", os.path.join(tmp, f"beside{i}")], cwd=ROOT, env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in range(runs)]
+    try:
+        if procs:
+            time.sleep(15)  # their random phase and pre-training: a few seconds
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+
+
+def threads_configs(args: Args) -> list:
+    configs = []
+    for beside in args.beside:
+        # "no load started": alone only where nothing else runs (the printed load average says)
+        where = "no load started" if beside == 0 else f"beside {beside} run{'s' if beside > 1 else ''}"
+        for threads, wait in ((1, None), (2, None), (2, "PASSIVE")):
+            name = f"{threads} thread{'s' if threads > 1 else ''}{', passive wait' if wait else ''}, {where}"
+            configs.append({"name": name, "script": "sac_ofe.py", "env_id": args.env_id, "steps": args.steps,
+                            "flags": [], "threads": threads, "beside": beside,
+                            "env": {"OMP_WAIT_POLICY": wait} if wait else {}})
+    return configs
 
 
 def measure_cleanrl(cfg: dict, args: Args) -> tuple:
@@ -182,14 +224,17 @@ def main(args: Args) -> int:
         args.scaling = False
     if args.threads < 1:  # each run's OMP_NUM_THREADS and --threads: a count, not a default
         raise SystemExit(f"throughput.py: error: --threads must be positive, not {args.threads}")
+    if any(b < 0 for b in args.beside):
+        raise SystemExit(f"throughput.py: error: --beside counts runs: not {min(args.beside)}")
     if args.cleanrl_dir and not os.path.exists(os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")):
         raise SystemExit(f"throughput.py: error: no cleanrl/sac_continuous_action.py in {args.cleanrl_dir}")
-    configs = scaling_configs(args) if args.scaling else main_configs(args)
+    configs = threads_configs(args) if args.threads_table else scaling_configs(args) if args.scaling else \
+        main_configs(args)
     if args.quick:  # minibatches the 64 random steps hold
         for cfg in configs:
             cfg["flags"] = cfg["flags"] + QUICK_FLAGS.get(cfg["script"], [])
     results = {cfg["name"]: {"sps": [], "peak_mib": [], "config": cfg} for cfg in configs}
-    t0 = time.time()
+    t0, load_at_start = time.time(), os.getloadavg()[0]  # what else the cores had to do
     for repeat in range(args.repeats):  # interleaved: every config once per round
         for cfg in configs:
             measure = measure_cleanrl if cfg["script"] == "cleanrl" else measure_script
@@ -201,11 +246,12 @@ def main(args: Args) -> int:
     reference = "CleanRL sac_continuous_action.py" if args.cleanrl_dir and not args.scaling else \
         ("obs Hopper 11-d raw" if args.scaling else None)
     cpu = report.cpu_name()
-    machine = f"{cpu}, {os.cpu_count()} cores, {args.threads} torch threads per run"
+    threads = "the torch threads of each row" if args.threads_table else f"{args.threads} torch threads per run"
+    machine = f"{cpu}, {os.cpu_count()} cores, load average {load_at_start:.1f} at the start, {threads}"
     text = table(results, reference)
     print(f"\n{machine}; {args.steps} learning steps per timing, median of {args.repeats}\n\n{text}")
     os.makedirs(args.output, exist_ok=True)
-    name = "scaling" if args.scaling else "throughput"
+    name = "threads" if args.threads_table else "scaling" if args.scaling else "throughput"
     out = {"machine": machine, "args": vars(args), "date": time.strftime("%Y-%m-%d"),
            "results": {k: {"sps": v["sps"], "sps_median": statistics.median(v["sps"]), "peak_mib": v["peak_mib"],
                            "command_flags": v["config"]["flags"], "script": v["config"]["script"],

@@ -14,7 +14,9 @@ update (batch ofe_batch_size, a minibatch of its own from SB3's replay buffer) p
 SB3's agent updates (with the default gradient_steps=1: one auxiliary update, then one agent update). When the
 policy first acts, after the learning_starts random steps, the OFENet is pre-trained with ofe_pretrain_steps
 auxiliary updates on those transitions. f_pred predicts the next observation less its trailing contact forces
-(default_target_dim). The replay buffer holds SB3's actions, rescaled to [-1, 1]: phi_oa reads those.
+(default_target_dim). The replay buffer holds SB3's actions, rescaled to [-1, 1]: phi_oa reads those. A new model
+puts torch on torch_threads threads (1; None leaves torch's setting): torch's default, a thread per core, ran a fifth
+as fast as one thread beside other work on a 2-core machine (docs/speed.md).
 """
 
 import inspect
@@ -144,8 +146,13 @@ class OFEAlgorithmMixin:
         cls.__signature__ = None if "__init__" in cls.__dict__ else inspect.Signature(params + ofe)
 
     def __init__(self, policy, env, *args, ofe_kwargs: dict | None = None, ofe_pretrain_steps: int = 10_000,
-                 ofe_lr: float | Callable[[float], float] = 3e-4, ofe_batch_size: int = 256, **kwargs):
+                 ofe_lr: float | Callable[[float], float] = 3e-4, ofe_batch_size: int = 256,
+                 torch_threads: int | None = 1, **kwargs):
         name = type(self).__name__
+        if torch_threads is not None:  # torch's default, a thread per core, collapses beside other work (docs/speed.md)
+            if not isinstance(torch_threads, int) or isinstance(torch_threads, bool) or torch_threads < 1:
+                raise ValueError(f"{name}: torch_threads must be a positive int or None, not {torch_threads!r}")
+            th.set_num_threads(torch_threads)
         try:
             kwargs = self._sb3_signature.bind(policy, env, *args, **kwargs).arguments
         except TypeError as e:

@@ -117,7 +117,8 @@ def script_flags(path):
     for node in args.body:
         if isinstance(node, ast.AnnAssign):
             name = node.target.id.replace("_", "-")
-            flags |= {f"--{name}", f"--no-{name}"} if ast.unparse(node.annotation) == "bool" else {f"--{name}"}
+            is_bool = re.match(r"(Annotated\[)?bool\b", ast.unparse(node.annotation))  # `--no-autotune` too
+            flags |= {f"--{name}", f"--no-{name}"} if is_bool else {f"--{name}"}
     return flags
 
 
