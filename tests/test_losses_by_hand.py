@@ -95,11 +95,14 @@ def test_sac_actor_and_temperature_losses(script):
     a_pi, logp = torch.rand(N, ACT) * 2 - 1, torch.randn(N)
     agent.actor.sample = lambda z_o: (a_pi, logp)
     z_o = agent.feats.encode_obs(obs)
-    actor_loss, alpha_loss = agent.actor_loss(z_o)
+    actor_loss, alpha_loss, *stats = agent.actor_loss(z_o)  # sac_ofe.py's third: its entropy and mean Q
 
     q = twin_q_by_hand(agent.qf, np.concatenate([z_o_by_hand(agent, obs), np_(a_pi)], 1))
     assert actor_loss.item() == pytest.approx((0.3 * np_(logp) - q.min(0)).mean(), rel=1e-5)
     assert alpha_loss.item() == pytest.approx(-(math.log(0.3) * (np_(logp) - ACT)).mean(), rel=1e-5)
+    if stats:
+        assert stats[0]["entropy"].item() == pytest.approx(-np_(logp).mean(), rel=1e-5)
+        assert stats[0]["q_pi"].item() == pytest.approx(q.min(0).mean(), rel=1e-5)
 
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", "ml_sac.py"])
