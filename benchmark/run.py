@@ -107,6 +107,11 @@ def check_env(env_id: str):
         fail(f"unknown task {env_id!r} in --envs: {e}")
 
 
+def unique(values) -> tuple:
+    """The values in their order, each once."""
+    return tuple(dict.fromkeys(values))
+
+
 def plan(args: Args) -> list:
     """Every run of the (filtered) suite: its command line, directory and target steps."""
     suite = suites.SUITES[args.suite]
@@ -125,15 +130,18 @@ def plan(args: Args) -> list:
         existing = os.path.dirname(existing)
     if not os.path.isdir(existing):
         fail(f"--results-dir {results_dir}: {existing} is a file")
+    # each task, method and seed once, in the order given: `--seeds 1 1` is one run, not two into one directory
+    envs, methods = unique(args.envs or suite.envs), unique(args.methods or suite.methods)
+    seeds = unique(args.seeds or range(1, suite.seeds + 1))
     for env_id in args.envs or ():
         check_env(env_id)
     steps = args.total_timesteps or suite.total_timesteps
     cpu, runs = report.cpu_name(), []  # the estimate takes this CPU model's measured speeds where it has them
     measured = measured_sps(results_folder(args), cpu)  # and the suite's own finished runs' on it, before those
-    for env_id in args.envs or suite.envs:
-        for key in args.methods or suite.methods:
+    for env_id in envs:
+        for key in methods:
             method = suites.METHODS[key]
-            for seed in args.seeds or range(1, suite.seeds + 1):
+            for seed in seeds:
                 run_dir = os.path.join(results_dir, env_id, key, f"seed{seed}")
                 flags = list(method.flags) + list(suites.ENV_FLAGS.get(env_id, ()))
                 depth = suites.OFE_DEPTH.get(env_id.split("-")[0])
