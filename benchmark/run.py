@@ -159,6 +159,12 @@ def plan(args: Args) -> list:
                              "cost_s": steps / measured.get((env_id, key), suites.estimated_sps(method, cpu)),
                              "measured": (env_id, key) in measured, "flags": flags,
                              "random_steps": suites.random_steps(method.script, flags)})
+    for run in runs:  # a task the scripts refuse as their runs start (tests/test_errors.py) is refused here, once
+        kwargs = env_kwargs(run["flags"])
+        fault = space_fault(env_spaces(run["env_id"], kwargs))
+        if fault:
+            given = "in --envs" if run["env_id"] in (args.envs or ()) else f"of the suite {args.suite}"
+            fail(f"{run['env_id']} {given} has {fault}" + (f" (--env-kwargs {kwargs})" if kwargs != "{}" else ""))
     # Refused here, not scaled to the budget: the random phase is part of what a suite compares, and a run
     # that is all random phase would only fail, once per run.
     short = [run for run in runs if run["random_steps"] >= run["steps"]]
@@ -175,7 +181,7 @@ def plan(args: Args) -> list:
     return runs
 
 
-_DIMS = {}
+_SPACES = {}
 
 
 @contextlib.contextmanager
@@ -195,22 +201,49 @@ def quiet_mujoco():
         mujoco.set_mju_user_warning(previous)
 
 
-def env_dims(env_id: str, flags: list):
-    """(observation size, action size) of the task with its --env-kwargs, for the disk estimate; None if it fails
-    to build (the run itself then reports why)."""
-    kwargs = next((flags[i + 1] for i in range(len(flags) - 1)[::-1] if flags[i] == "--env-kwargs"), "{}")
-    if (env_id, kwargs) not in _DIMS:
+def env_kwargs(flags: list) -> str:
+    """The run's --env-kwargs (the last one given, as the scripts' parser keeps it), JSON text."""
+    return next((flags[i + 1] for i in range(len(flags) - 1)[::-1] if flags[i] == "--env-kwargs"), "{}")
+
+
+def env_spaces(env_id: str, kwargs: str):
+    """(observation space, action space) of the task made with `kwargs` (JSON), built once per plan; None if it
+    fails to build (an unknown id, bad kwargs, a missing dependency: the run itself then reports why)."""
+    if (env_id, kwargs) not in _SPACES:
         try:
             import gymnasium as gym
 
             with warnings.catch_warnings(), quiet_mujoco():
                 warnings.simplefilter("ignore")  # v4 tasks' deprecation notes: the runs print their own
                 env = gym.make(env_id, **json.loads(kwargs))
-            _DIMS[env_id, kwargs] = (env.observation_space.shape[0], env.action_space.shape[0])
+            _SPACES[env_id, kwargs] = (env.observation_space, env.action_space)
             env.close()
-        except Exception:  # an unknown id, bad kwargs, a missing dependency: many failures, one answer
-            _DIMS[env_id, kwargs] = None
-    return _DIMS[env_id, kwargs]
+        except Exception:  # many failures, one answer
+            _SPACES[env_id, kwargs] = None
+    return _SPACES[env_id, kwargs]
+
+
+def space_fault(spaces) -> str:
+    """Why the scripts refuse a task of these spaces (run_utils.make_env): '' where they take it."""
+    import gymnasium as gym
+
+    if spaces is None:
+        return ""
+    obs, act = spaces
+    if not isinstance(act, gym.spaces.Box):
+        return f"a {type(act).__name__} action space; the scripts need a continuous (Box) one"
+    if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
+        kind = f"observations of shape {obs.shape}" if isinstance(obs, gym.spaces.Box) else f"a {type(obs).__name__} " \
+            "observation space"
+        return f"{kind}; the scripts need flat (1-d) Box observations, not images or structures"
+    return ""
+
+
+def env_dims(env_id: str, flags: list):
+    """(observation size, action size) of the task with its --env-kwargs, for the disk estimate; None if it fails
+    to build."""
+    spaces = env_spaces(env_id, env_kwargs(flags))
+    return None if spaces is None else (spaces[0].shape[0], spaces[1].shape[0])
 
 
 def same_run(command: list, other: list) -> bool:

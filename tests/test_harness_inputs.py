@@ -4,6 +4,9 @@ plan called as run.py calls it."""
 import os
 import sys
 
+import gymnasium as gym
+import numpy as np
+import pytest
 from conftest import ROOT
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
@@ -20,3 +23,33 @@ def test_a_seed_method_or_task_given_twice_is_planned_once(tmp_path):
                    "--seeds", 2, 1, 2, "--results-dir", tmp_path)
     assert [run["key"] for run in runs] == ["Hopper-v4/sac/seed2", "Hopper-v4/sac/seed1", "Hopper-v4/td3/seed2",
                                             "Hopper-v4/td3/seed1"]
+
+class ImageTask(gym.Env):
+    """A task with a Box action space and image observations, which the scripts refuse."""
+    observation_space = gym.spaces.Box(0, 255, (16, 16, 3), np.uint8)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+
+class DictTask(ImageTask):
+    observation_space = gym.spaces.Dict({"position": gym.spaces.Box(-1.0, 1.0, (3,), np.float32)})
+
+
+gym.register("HarnessImageTask-v0", entry_point=ImageTask)
+gym.register("HarnessDictTask-v0", entry_point=DictTask)
+
+
+@pytest.mark.parametrize("env_id,expected", [
+    ("CartPole-v1", "CartPole-v1 in --envs has a Discrete action space; the scripts need a continuous (Box) one"),
+    ("HarnessImageTask-v0", "HarnessImageTask-v0 in --envs has observations of shape (16, 16, 3); the scripts need "
+                            "flat (1-d) Box observations"),
+    ("HarnessDictTask-v0", "HarnessDictTask-v0 in --envs has a Dict observation space; the scripts need flat (1-d)")])
+@pytest.mark.parametrize("dry_run", [True, False])
+def test_a_task_the_scripts_refuse_is_refused_when_the_suite_is_planned(tmp_path, capsys, env_id, expected, dry_run):
+    # once planned, every seed's run of it started and failed in the script (Discrete), or was planned at all
+    args = harness_module.parse(["--suite", "smoke", "--methods", "sac", "--envs", "Hopper-v4", env_id,
+                                 "--results-dir", str(tmp_path / "results")] + ["--dry-run"] * dry_run)
+    with pytest.raises(SystemExit) as refusal:
+        harness_module.main(args)
+    message = str(refusal.value)
+    assert message.startswith("run.py: error: ") and expected in message and "\n" not in message, message
+    assert capsys.readouterr().out == "" and os.listdir(tmp_path) == []
