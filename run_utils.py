@@ -579,6 +579,10 @@ def release_run_lock(run_dir: str):
 
 def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
     """Check the run directory (results of another run, free disk) before anything in it is replaced."""
+    name = args["exp_name"]  # a part of the run directory's name: "../../x" would put the run outside runs/
+    if any(sep and sep in name for sep in ("/", os.sep, os.altsep)):
+        fail(f"--exp-name must be a name, not a path: {name!r}; the run goes to runs/{{env_id}}__{{exp_name}}__"
+             "{seed}__{time} (--output-dir chooses the directory itself)")
     run_dir = args["output_dir"] or f"runs/{args['env_id']}__{args['exp_name']}__{args['seed']}__{int(time.time())}"
     existing = os.path.abspath(run_dir)
     while not os.path.exists(existing):

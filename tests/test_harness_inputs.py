@@ -7,7 +7,8 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ROOT
+import tyro
+from conftest import ROOT, TINY_ARGS, load_script
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
@@ -53,3 +54,17 @@ def test_a_task_the_scripts_refuse_is_refused_when_the_suite_is_planned(tmp_path
     message = str(refusal.value)
     assert message.startswith("run.py: error: ") and expected in message and "\n" not in message, message
     assert capsys.readouterr().out == "" and os.listdir(tmp_path) == []
+
+@pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"])
+@pytest.mark.parametrize("name", ["../../x", "a/b"])
+def test_an_exp_name_that_is_a_path_is_refused(tmp_path, monkeypatch, script, name):
+    # the run directory runs/{env_id}__{exp_name}__{seed}__{time}: "../../x" put it outside runs/
+    monkeypatch.chdir(tmp_path)
+    m = load_script(script)
+    args = tyro.cli(m.Args, args=[*TINY_ARGS[script], "--exp-name", name], config=(tyro.conf.FlagCreatePairsOff,))
+    with pytest.raises(SystemExit) as refusal:
+        m.main(args)
+    assert str(refusal.value) == (f"{script}: error: --exp-name must be a name, not a path: {name!r}; the run goes to "
+                                  "runs/{env_id}__{exp_name}__{seed}__{time} (--output-dir chooses the directory "
+                                  "itself)")
+    assert os.listdir(tmp_path) == []
