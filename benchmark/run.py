@@ -56,6 +56,9 @@ class Args:
     """print the plan (every command, shell-quoted, and the estimated CPU-hours and disk) and run nothing"""
     keep_checkpoints: bool = False
     """keep each finished run's checkpoint.pt (needed only to go on training it with --resume)"""
+    overwrite: bool = False
+    """run the damaged runs again from nothing (a run that ended, model.pt written, whose evaluations.csv is shorter
+    than its model.pt says): without it they are left as they are"""
     workers: int = 0
     """runs side by side on this machine, one torch thread each (0: one per core)"""
     launcher: Literal["local", "ray"] = "local"
@@ -277,22 +280,56 @@ def running_elsewhere(run_dir: str) -> bool:
         os.close(fd)
 
 
+def ended_steps(run_dir: str) -> tuple:
+    """(the steps a run that ended says it ran, the file that says so): its model.pt's --total-timesteps, else its
+    run_summary.json's steps (a stored run: model.pt is not in git); (None, None) where it has neither (it has not
+    ended), (0, the file) where they cannot be read."""
+    model, summary = (os.path.join(run_dir, name) for name in ("model.pt", "run_summary.json"))
+    if os.path.exists(model):
+        try:
+            import torch
+
+            return int(torch.load(model, map_location="cpu", weights_only=False)["args"]["total_timesteps"]), "model.pt"
+        except Exception:  # a truncated or foreign file fails in many ways; the summary may still say
+            pass
+    if os.path.exists(summary):
+        try:
+            return int(report.read_json(summary)["steps"]), "run_summary.json"
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    return (0, "model.pt") if os.path.exists(model) else (0, "run_summary.json") if os.path.exists(summary) else \
+        (None, None)
+
+
 def status(run: dict) -> str:
     """running (another process is training it: left alone), finished (its evaluations reached the target and it
     ended: model.pt or run_summary.json), changed (it finished, for a command that the suite no longer gives: it
-    runs again), resumable (a checkpoint), or new."""
+    runs again), damaged (it ended, and its evaluations.csv stops short of the steps its model.pt says: left as it
+    is unless --overwrite), resumable (a checkpoint), or new."""
     if running_elsewhere(run["run_dir"]):
         return "running"
     # The last row comes before model.pt: a run killed between them has not finished. model.pt is not stored in
     # git, run_summary.json is (the harness writes it once the run exits cleanly).
     ended = any(os.path.exists(os.path.join(run["run_dir"], f)) for f in ("model.pt", "run_summary.json"))
-    if (report.last_step(run["run_dir"]) or 0) >= run["steps"] and ended:
+    last = report.last_step(run["run_dir"]) or 0
+    if last >= run["steps"] and ended:
         try:  # run.json says what made the evaluations (the harness writes it as the run starts)
             made_by = report.read_json(os.path.join(run["run_dir"], "run.json"))["command"]
         except (OSError, ValueError, KeyError, TypeError):
             return "finished"  # a run made before run.json, or by hand: its evaluations are what we have
         return "finished" if same_run(made_by, run["command"]) else "changed"
+    if ended:  # its evaluations lost rows after it ended (or its model.pt cannot say): not a run to start again
+        said, _ = ended_steps(run["run_dir"])
+        if said is not None and (said == 0 or last < said):
+            return "damaged"
     return "resumable" if os.path.exists(os.path.join(run["run_dir"], "checkpoint.pt")) else "new"
+
+
+def damaged_text(run: dict) -> str:
+    said, source = ended_steps(run["run_dir"])
+    last = report.last_step(run["run_dir"])
+    csv = "has no readable evaluations.csv" if last is None else f"evaluations.csv ends at step {last}"
+    return f"{run['key']} {csv}, " + (f"its {source} says {said}" if said else f"and its {source} cannot be read")
 
 
 def final_command(run: dict, state: str) -> list:
@@ -321,8 +358,8 @@ def disk_text(runs: list, states: dict, workers: int, keep: bool) -> str:
     sizes = [run["checkpoint_bytes"] for run in runs]
     known = [b for b in sizes if b is not None]
     resumed = sum(run["checkpoint_bytes"] or 0 for run in runs if states[run["key"]] == "resumable")
-    fresh = sorted((run["checkpoint_bytes"] or 0 for run in runs if states[run["key"]] in ("new", "changed")),
-                   reverse=True)
+    fresh = sorted((run["checkpoint_bytes"] or 0 for run in runs
+                    if states[run["key"]] in ("new", "changed", "damaged")), reverse=True)
     peak = sum(known) if keep else resumed + sum(fresh[:workers])
     text = (f"disk: at most {sum(known) / 2**30:.1f} GiB of checkpoints, all kept (--keep-checkpoints)" if keep else
             f"disk: at most {peak / 2**30:.1f} GiB of checkpoints at once, each removed as its run finishes "
@@ -404,7 +441,8 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         results = launch.run_ray(todo, args.ray_address, progress)
     else:
         # a second harness on the same suite may have finished a run, or be training it, by the time its turn comes
-        results = launch.run_local(todo, workers, progress, lambda run: status(run) not in ("finished", "running"))
+        left = ("finished", "running") + (() if args.overwrite else ("damaged",))
+        results = launch.run_local(todo, workers, progress, lambda run: status(run) not in left)
 
     failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail) in results.items() if code != 0}
     path = os.path.join(results_folder(args), "summary.json")
@@ -448,7 +486,10 @@ def main(args: Args) -> int:
         except OSError as e:
             fail(f"cannot create --results-dir {results_dir}: {e.strerror}")
     states = {run["key"]: status(run) for run in runs}
-    todo = [run for run in runs if states[run["key"]] not in ("finished", "running")]
+    # a damaged run is replaced only when asked: its model.pt may be all that is left of a long run
+    left = ("finished", "running") + (() if args.overwrite else ("damaged",))
+    todo = [run for run in runs if states[run["key"]] not in left]
+    damaged = [run for run in runs if states[run["key"]] == "damaged" and not args.overwrite]
     for run in todo:  # a resumed run has only the steps past its checkpoint left (its last evaluation: about there)
         if states[run["key"]] == "resumable":
             run["cost_s"] *= 1 - min(report.last_step(run["run_dir"]) or 0, run["steps"]) / run["steps"]
@@ -456,17 +497,21 @@ def main(args: Args) -> int:
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or os.cpu_count() or 1
     wall = eta_s([], [], [run["cost_s"] for run in todo], workers, 0.0) / 3600  # a run is not split over workers
-    print(f"suite {args.suite}: {plural(len(runs), 'run')}, {len(runs) - len(todo) - elsewhere} finished already, "
-          + (f"{elsewhere} running in another process (left to it), " if elsewhere else "") + f"{len(todo)} to run "
+    print(f"suite {args.suite}: {plural(len(runs), 'run')}, "
+          f"{len(runs) - len(todo) - elsewhere - len(damaged)} finished already, "
+          + (f"{elsewhere} running in another process (left to it), " if elsewhere else "")
+          + (f"{len(damaged)} damaged (left as they are; --overwrite runs them again), " if damaged else "")
+          + f"{len(todo)} to run "
           f"(about {hours:.1f} CPU-hours, {wall:.1f} h on {plural(workers, 'worker')}"
           f"{speed_note(report.cpu_name())}{measured_note(todo)}); "
           f"{disk_text(todo, states, workers, args.keep_checkpoints)}", flush=True)
     if args.dry_run:  # what will run, quoted to paste into a shell
+        to_run = {run["key"] for run in todo}
         for run in runs:
             state = states[run["key"]]
             # the state on a comment line of its own: the command's line pastes into a shell whole
             print(f"# {run['key']}: {state}")
-            print(shlex.join(run["command"] if state in ("finished", "running") else final_command(run, state)))
+            print(shlex.join(final_command(run, state) if run["key"] in to_run else run["command"]))
         return 0
     failures = launch_and_summarize(args, runs, todo, states, workers) if todo else {}
     report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),
@@ -476,6 +521,10 @@ def main(args: Args) -> int:
         for key, failure in failures.items():
             print(f"--- {key} (exit {failure['returncode']}), last lines of its log:\n{failure['log_tail']}",
                   file=sys.stderr)
+        return 1
+    if damaged:
+        print(f"\n{plural(len(damaged), 'damaged run')} left as they are: " + "; ".join(map(damaged_text, damaged))
+              + ". Restore their evaluations.csv, or pass --overwrite to run them again from nothing", file=sys.stderr)
         return 1
     return 0
 

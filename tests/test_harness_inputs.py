@@ -7,6 +7,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 import tyro
 from conftest import ROOT, TINY_ARGS, load_script
 
@@ -54,6 +55,59 @@ def test_a_task_the_scripts_refuse_is_refused_when_the_suite_is_planned(tmp_path
     message = str(refusal.value)
     assert message.startswith("run.py: error: ") and expected in message and "\n" not in message, message
     assert capsys.readouterr().out == "" and os.listdir(tmp_path) == []
+
+def ended_run(run_dir, rows, model_steps=None, summary_steps=None):
+    """A run directory as a finished run leaves it, with `rows` evaluations (the steps of each)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "evaluations.csv").write_text("global_step,return_mean,wall_time_s\n"
+                                             + "".join(f"{s},1.0,{s / 100}\n" for s in rows))
+    if model_steps is not None:
+        torch.save({"args": {"total_timesteps": model_steps}, "agent": {}}, run_dir / "model.pt")
+    if summary_steps is not None:
+        (run_dir / "run_summary.json").write_text(f'{{"steps": {summary_steps}, "seconds": 4.0}}')
+    return run_dir
+
+
+def test_a_run_whose_evaluations_lost_rows_after_it_ended_is_damaged_and_kept(tmp_path, capsys):
+    results = tmp_path / "smoke"
+    flags = ["--suite", "smoke", "--methods", "sac", "--results-dir", str(results)]
+    base = results / "Hopper-v4" / "sac"
+    damaged = ended_run(base / "seed1", [200], model_steps=400)  # its last row (400) lost after model.pt
+    stored = ended_run(base / "seed2", [200], summary_steps=400)  # a stored run (no model.pt), likewise
+    model = (damaged / "model.pt").read_bytes()
+    states = {run["key"]: harness_module.status(run) for run in harness_module.plan(harness_module.parse(flags))}
+    assert states == {"Hopper-v4/sac/seed1": "damaged", "Hopper-v4/sac/seed2": "damaged"}
+
+    assert harness_module.main(harness_module.parse(flags + ["--dry-run"])) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "0 finished already, 2 damaged (left as they are; --overwrite runs them again), 0 to run" in out[0]
+    assert out[1] == "# Hopper-v4/sac/seed1: damaged"
+    assert "--overwrite" not in out[2] and "--resume" not in out[2]  # pasted, the script refuses to replace it
+
+    # the real run leaves them as they are, says why in its last lines and exits non-zero
+    assert harness_module.main(harness_module.parse(flags)) == 1
+    err = capsys.readouterr().err
+    assert ("2 damaged runs left as they are: Hopper-v4/sac/seed1 evaluations.csv ends at step 200, its model.pt "
+            "says 400; Hopper-v4/sac/seed2 evaluations.csv ends at step 200, its run_summary.json says 400. Restore "
+            "their evaluations.csv, or pass --overwrite to run them again from nothing") in err
+    assert (damaged / "model.pt").read_bytes() == model and not (damaged / "log.txt").exists()
+    assert not (stored / "log.txt").exists()
+
+    # --overwrite runs them again from nothing
+    assert harness_module.main(harness_module.parse(flags + ["--overwrite", "--dry-run"])) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "0 finished already, 2 to run" in out[0] and out[2].endswith(" --overwrite")
+
+
+def test_a_run_that_ended_as_its_model_says_is_not_damaged(tmp_path):
+    results = tmp_path / "smoke"
+    base = results / "Hopper-v4" / "sac"
+    ended_run(base / "seed1", [200, 400], model_steps=400)  # finished
+    ended_run(base / "seed2", [200], model_steps=200)  # finished with a smaller budget: run again for this one
+    runs = plan_of("--suite", "smoke", "--methods", "sac", "--seeds", 1, 2, 3, "--results-dir", results)
+    killed = ended_run(base / "seed3", [200, 400])  # killed between its last row and model.pt
+    (killed / "checkpoint.pt").write_bytes(b"x")
+    assert [harness_module.status(run) for run in runs] == ["finished", "new", "resumable"]
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"])
 @pytest.mark.parametrize("name", ["../../x", "a/b"])
