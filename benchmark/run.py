@@ -495,7 +495,11 @@ def main(args: Args) -> int:
             run["cost_s"] *= 1 - min(report.last_step(run["run_dir"]) or 0, run["steps"]) / run["steps"]
     elsewhere = sum(state == "running" for state in states.values())
     hours = sum(run["cost_s"] for run in todo) / 3600
-    workers = args.workers or os.cpu_count() or 1
+    workers = args.workers or cores()
+    if workers > cores():  # one torch thread a run: more runs than cores share them, each slower
+        print(f"run.py: warning: --workers {workers} is more than this machine's {plural(cores(), 'core')}: the "
+              "runs share them, each runs slower, and the plan's hours (one core a run) are too low", file=sys.stderr,
+              flush=True)
     wall = eta_s([], [], [run["cost_s"] for run in todo], workers, 0.0) / 3600  # a run is not split over workers
     print(f"suite {args.suite}: {plural(len(runs), 'run')}, "
           f"{len(runs) - len(todo) - elsewhere - len(damaged)} finished already, "
@@ -527,6 +531,14 @@ def main(args: Args) -> int:
               + ". Restore their evaluations.csv, or pass --overwrite to run them again from nothing", file=sys.stderr)
         return 1
     return 0
+
+
+def cores() -> int:
+    """The cores this process may run on (its affinity, as taskset or a container sets it)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def parse(argv: list) -> Args:

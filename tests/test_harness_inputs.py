@@ -26,6 +26,7 @@ def test_a_seed_method_or_task_given_twice_is_planned_once(tmp_path):
     assert [run["key"] for run in runs] == ["Hopper-v4/sac/seed2", "Hopper-v4/sac/seed1", "Hopper-v4/td3/seed2",
                                             "Hopper-v4/td3/seed1"]
 
+
 class ImageTask(gym.Env):
     """A task with a Box action space and image observations, which the scripts refuse."""
     observation_space = gym.spaces.Box(0, 255, (16, 16, 3), np.uint8)
@@ -55,6 +56,23 @@ def test_a_task_the_scripts_refuse_is_refused_when_the_suite_is_planned(tmp_path
     message = str(refusal.value)
     assert message.startswith("run.py: error: ") and expected in message and "\n" not in message, message
     assert capsys.readouterr().out == "" and os.listdir(tmp_path) == []
+
+
+def test_more_workers_than_cores_warns(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    flags = ["--suite", "smoke", "--methods", "sac", "--seeds", "1", "--results-dir", str(tmp_path), "--dry-run"]
+    for workers, warned in (("3", True), ("2", False), ("0", False)):
+        assert harness_module.main(harness_module.parse(flags + ["--workers", workers])) == 0
+        out, err = capsys.readouterr()
+        warnings = [line for line in err.splitlines() if "warning" in line]
+        if warned:
+            assert warnings == [f"run.py: warning: --workers {workers} is more than this machine's 2 cores: the runs "
+                                "share them, each runs slower, and the plan's hours (one core a run) are too low"]
+        else:
+            assert warnings == [], err
+        assert f"on {workers if workers != '0' else 2} workers" in out.splitlines()[0]
+
 
 def ended_run(run_dir, rows, model_steps=None, summary_steps=None):
     """A run directory as a finished run leaves it, with `rows` evaluations (the steps of each)."""
@@ -108,6 +126,7 @@ def test_a_run_that_ended_as_its_model_says_is_not_damaged(tmp_path):
     killed = ended_run(base / "seed3", [200, 400])  # killed between its last row and model.pt
     (killed / "checkpoint.pt").write_bytes(b"x")
     assert [harness_module.status(run) for run in runs] == ["finished", "new", "resumable"]
+
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"])
 @pytest.mark.parametrize("name", ["../../x", "a/b"])
