@@ -21,12 +21,13 @@ import signal
 import sys
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+import tyro
 
 import run_utils as ru
 
@@ -59,7 +60,7 @@ class Args:
     """activations to compare"""
     ofe_units: int = 240
     """units each branch adds to its input, the same for every architecture"""
-    no_bn: bool = False
+    no_bn: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = False
     """compare OFENets without BatchNorm"""
 
     # Training of each architecture

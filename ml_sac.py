@@ -39,7 +39,7 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """name of the experiment, used in the default output directory"""
     # a flag of --no- form: its help shows the flag's default (not given), not the field's True
-    torch_deterministic: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
+    torch_deterministic: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = True
     """--no-torch-deterministic lets PyTorch pick non-deterministic algorithms (by default it uses deterministic
     ones: the same seed gives the same results on CPU)"""
     cuda: bool = False
@@ -72,7 +72,7 @@ class Args:
     """Adam learning rate of the critics"""
     hidden_dim: int = 256
     """units in each of the two hidden layers of the actor and the critics"""
-    autotune: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
+    autotune: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = True
     """--no-autotune keeps the entropy coefficient fixed at --alpha (by default it is tuned towards the target
     entropy -act_dim)"""
     alpha: float = 1.0

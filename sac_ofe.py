@@ -39,7 +39,7 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """name of the experiment, used in the default output directory"""
     # a flag of --no- form: its help shows the flag's default (not given), not the field's True
-    torch_deterministic: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
+    torch_deterministic: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = True
     """--no-torch-deterministic lets PyTorch pick non-deterministic algorithms (by default it uses deterministic
     ones: the same seed gives the same results on CPU)"""
     cuda: bool = False
@@ -72,14 +72,14 @@ class Args:
     """Adam learning rate of the critics"""
     hidden_dim: int = 256
     """units in each of the two hidden layers of the actor and the critics"""
-    autotune: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
+    autotune: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = True
     """--no-autotune keeps the entropy coefficient fixed at --alpha (by default it is tuned towards the target
     entropy -act_dim)"""
     alpha: float = 1.0
     """initial entropy coefficient (fixed with --no-autotune)"""
 
     # OFENet (paper sec. 4)
-    no_ofe: bool = False
+    no_ofe: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = False
     """the raw baseline: the agent reads the observation itself"""
     ofe_layers: int = 6
     """layers in each OFENet branch (the paper's appendix: 6 for Hopper, Walker2d, Ant; 8 for HalfCheetah, Humanoid)"""
@@ -97,9 +97,9 @@ class Args:
     """Adam learning rate of the OFENet"""
     ofe_batch_size: int = 256
     """minibatch size of the auxiliary update"""
-    no_aux: bool = False
+    no_aux: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = False
     """ablation: no auxiliary loss; the critics' loss trains the OFENet"""
-    no_bn: bool = False
+    no_bn: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = False
     """ablation: no BatchNorm in the OFENet"""
     freeze_ofe: bool = False
     """ablation: train the OFENet during pre-training only"""

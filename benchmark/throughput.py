@@ -47,7 +47,7 @@ class Args:
     scripts: tuple[str, ...] = ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py")
     """scripts of the main table"""
     # a flag of --no- form: its help shows the flag's default (not given), not the field's True
-    compile: Annotated[bool, tyro.conf.arg(help_behavior_hint="(default: False)")] = True
+    compile: Annotated[bool, tyro.conf.arg(help_behavior_hint="")] = True
     """--no-compile leaves out the --compile configurations (by default they are timed too)"""
     scaling: bool = False
     """time sac_ofe.py against observation size, OFENet depth and OFENet width instead"""

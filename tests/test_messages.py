@@ -66,6 +66,15 @@ def test_every_flag_shows_one_default_and_a_no_flag_not_its_fields(script):
     assert not re.search(r"\] STR\b", usage), f"{script}: a positional argument shown as STR: {usage!r}"
 
 
+@pytest.mark.parametrize("script", HELP_SCRIPTS)
+def test_a_no_flag_shows_no_default_false(script):
+    # "--no-ofe ... (default: False)" read as "the OFENet is off by default" (issue 41, item 7): a flag that is off
+    # unless given needs no default, and --no-autotune's "(default: False)" meant autotune on
+    usage, arguments = help_of(script)
+    shown = [text for text in arguments if text.startswith("--no-") and "(default: False)" in text]
+    assert shown == [], f"{script}: {shown}"
+
+
 def test_ppos_no_aux_names_its_one_critic():
     (no_aux,) = [text for text in help_of("ppo_ofe.py")[1] if text.startswith("--no-aux ")]
     assert "the critic's loss trains the OFENet" in no_aux
