@@ -47,6 +47,7 @@ class Run:
     role: str  # "ofe", "raw" or ""
     seed: int
     curve: pd.DataFrame  # global_step, return_mean
+    random_steps: int = 0  # its random phase (--learning-starts): no evaluation at or before it is in a window
 
 
 def describe(config: dict) -> tuple:
@@ -69,6 +70,19 @@ def describe(config: dict) -> tuple:
             if args.get(k, default) != default]
     suffix = " ".join(ablation + arch)
     return f"{algo} (OFE)" + (f" {suffix}" if suffix else ""), algo, "" if suffix else "ofe"
+
+
+def random_phase(config: dict | None, meta: dict | None) -> int:
+    """The steps of uniformly random actions a run began with: its --learning-starts (config.json's, else the
+    harness's command line in run.json), none for PPO without an OFENet to pre-train; 0 where neither says."""
+    if config is not None and isinstance(config.get("args"), dict):
+        args = config["args"]
+        if "horizon" in args and any(args.get(f) for f in ("no_ofe", "same_params", "no_aux")):
+            return 0
+        return int(args.get("learning_starts", 0) or 0)
+    if meta is not None and "script" in meta and isinstance(meta.get("command"), list):
+        return suites.random_steps(meta["script"], [str(c) for c in meta["command"]])
+    return 0
 
 
 def load_runs(results_dir: str) -> tuple:
@@ -108,7 +122,7 @@ def load_runs(results_dir: str) -> tuple:
         except (OSError, ValueError, KeyError, TypeError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
             problems.append(f"{root}: skipped, unreadable ({type(e).__name__}: {e})")
             continue
-        runs.append(Run(root, env_id, label, algo, role, int(seed), curve))
+        runs.append(Run(root, env_id, label, algo, role, int(seed), curve, random_phase(config, meta)))
     return runs, problems
 
 
@@ -211,10 +225,14 @@ def last_step(run_dir: str):
         return None
 
 
-def actual_score(curve: pd.DataFrame, window: int) -> float:
-    """Mean step score over the run's last `window` steps (its whole run, if shorter)."""
+def actual_score(curve: pd.DataFrame, window: int, random_steps: int = 0) -> float:
+    """Mean step score over the run's last `window` steps (its whole run, if shorter), less the evaluations at or
+    before the end of its random phase (`random_steps`): those score a policy that has not learnt. A run evaluated
+    only there is scored by its last evaluation."""
     last = curve["global_step"].iloc[-1]
-    return float(curve.loc[curve["global_step"] > last - window, "return_mean"].mean())
+    start = max(last - window, random_steps)
+    scored = curve.loc[curve["global_step"] > start, "return_mean"]
+    return float(scored.mean() if len(scored) else curve["return_mean"].iloc[-1])
 
 
 def long_format(runs: list) -> pd.DataFrame:
@@ -238,7 +256,7 @@ def summarize(runs: list, window: int) -> tuple:
         wide = pd.concat([r.curve.set_index("global_step")["return_mean"].rename(r.seed) for r in group], axis=1)
         common = wide.dropna()  # the evaluation steps every seed reached
         mean, std = common.mean(axis=1), common.std(axis=1, ddof=0)
-        actual = [actual_score(r.curve, window) for r in group]
+        actual = [actual_score(r.curve, window, r.random_steps) for r in group]
         low, high = t_interval(actual)
         rows.append({"env_id": env_id, "method": label, "algo": group[0].algo, "role": group[0].role,
                      "seeds": len(group), "final_step": int(common.index.max()) if len(common) else 0,
@@ -392,7 +410,8 @@ def interval_text(low, high, n, digits=1, what="", why="") -> str:
 def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
              problems: list, title: str) -> str:
     lines = [f"# {title}", "",
-             f"Actual score: each seed's mean step score over its last {window:,} steps, mean ± std over seeds, "
+             f"Actual score: each seed's mean step score over its last {window:,} steps (less any evaluation at or "
+             "before its --learning-starts: the random phase), mean ± std over seeds, "
              "with a 95% Student's t interval of the mean (n seeds, n - 1 degrees of freedom; one seed has none). "
              "Table 1: the highest mean-over-seeds step score, at the step given. The paper's values are its "
              "Table 1 (v2 tasks, 5 seeds, 1M steps).", "",

@@ -101,7 +101,10 @@ def main(args: Args) -> list:
             curve = pd.read_csv(os.path.join(root, "evaluations.csv"))
             if curve.empty:  # a run that has not evaluated yet
                 continue
-            row["score"], row["last_step"] = report.actual_score(curve, args.window), int(curve["global_step"].iloc[-1])
+            config, run_json = (report.read_json(os.path.join(root, name)) if name in files else None
+                                for name in ("config.json", "run.json"))
+            row["score"] = report.actual_score(curve, args.window, report.random_phase(config, run_json))
+            row["last_step"] = int(curve["global_step"].iloc[-1])
         for tag in args.tags:
             if isinstance(stats.get(tag), dict):
                 short = tag.split("/")[-1]

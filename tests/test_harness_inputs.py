@@ -1,17 +1,20 @@
 """Inputs to the harness and the scripts' run directory that once tripped (issue 41, item 6): each in-process, the
 plan called as run.py calls it."""
 
+import json
 import os
 import sys
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 import tyro
 from conftest import ROOT, TINY_ARGS, load_script
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
+import report  # noqa: E402
 import run as harness_module  # noqa: E402
 
 
@@ -141,3 +144,36 @@ def test_an_exp_name_that_is_a_path_is_refused(tmp_path, monkeypatch, script, na
                                   "runs/{env_id}__{exp_name}__{seed}__{time} (--output-dir chooses the directory "
                                   "itself)")
     assert os.listdir(tmp_path) == []
+
+
+def hand_run(path, returns, steps, **args):
+    """A run made by hand (config.json and evaluations.csv, no run.json), evaluated at `steps`."""
+    path.mkdir(parents=True)
+    pd.DataFrame({"global_step": steps, "return_mean": returns, "return_std": 0.0, "length_mean": 1000.0,
+                  "aux_loss": 0.1, "sps": 50.0, "wall_time_s": 1.0}).to_csv(path / "evaluations.csv", index=False)
+    (path / "config.json").write_text(json.dumps({"command": [args.pop("script", "sac_ofe.py")],
+                                                 "args": {"env_id": "Hopper-v4", **args}}))
+
+
+def test_the_actual_score_leaves_out_the_random_phase(tmp_path):
+    # a 20k run (10k random steps, evaluations every 5k) scored over a 100k window: the evaluations at 5k and 10k
+    # scored a policy that had not learnt (the issue's 199.6 included them)
+    steps, returns = [5_000, 10_000, 15_000, 20_000], [100.0, 300.0, 500.0, 700.0]
+    hand_run(tmp_path / "sac", returns, steps, seed=1, learning_starts=10_000)
+    # PPO without an OFENet has no random phase: every evaluation in the window counts
+    hand_run(tmp_path / "ppo", returns, steps, seed=1, learning_starts=10_000, horizon=2048, no_ofe=True,
+             script="ppo_ofe.py")
+    # a harness run (run.json's command line, --learning-starts 5000), its config.json gone
+    harness_run = tmp_path / "harness"
+    harness_run.mkdir()
+    (harness_run / "evaluations.csv").write_text((tmp_path / "sac" / "evaluations.csv").read_text())
+    (harness_run / "run.json").write_text('{"env_id": "Walker2d-v4", "label": "SAC", "algo": "SAC", "role": "raw", '
+                                          '"seed": 1, "script": "sac_ofe.py", "command": ["python", "sac_ofe.py", '
+                                          '"--learning-starts", "5000", "--no-ofe"]}')
+    summary = report.report(str(tmp_path), window=100_000)["summary"]
+    scores = {(r.env_id, r.method): r.actual_mean for r in summary.itertuples()}
+    assert scores == {("Hopper-v4", "SAC (OFE)"): 600.0, ("Hopper-v4", "PPO"): 400.0, ("Walker2d-v4", "SAC"): 500.0}
+    assert "less any evaluation at or before its --learning-starts" in (tmp_path / "report.md").read_text()
+    # a window shorter than the run after its random phase is as before: the last 5k steps, 700
+    curve = pd.DataFrame({"global_step": steps, "return_mean": returns})
+    assert report.actual_score(curve, 5_000, 10_000) == 700.0
