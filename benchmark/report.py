@@ -1,7 +1,7 @@
 """Seeds -> the paper's measures, tables and plots, for any folder of runs.
 
-    python benchmark/report.py benchmark/results/quick             # also run at the end of run.py
-    python benchmark/report.py runs/ --window 50000                # runs made by hand with --output-dir
+    python benchmark/report.py runs/ --window 50000                # runs made by hand: the files go to runs/report/
+    python benchmark/report.py benchmark/results/quick --output-dir benchmark/results/quick   # as run.py writes it
 
 For each (task, method): the step-score curve (mean and std over seeds at the evaluation steps all
 seeds reached); the actual score (each seed's mean step score over its last `window` steps, then the
@@ -550,9 +550,11 @@ def atomic_text(path: str, text: str):
     os.replace(path + ".tmp", path)
 
 
-def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "") -> dict:
+def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
+           output_dir: str | None = None) -> dict:
     """Write report.md, report.csv, ratios.csv, curves.csv, scores.csv, evaluations_long.csv, aggregates.csv,
-    profile.csv and plots into results_dir; returns what it found."""
+    profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report at its folder's
+    top); returns what it found."""
     runs, problems = load_runs(results_dir)
     runs, repeated = one_run_per_seed(runs, results_dir)
     problems += [repeated] if repeated else []
@@ -567,8 +569,10 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"
 
+    os.makedirs(output_dir or results_dir, exist_ok=True)
+
     def out(name):
-        return os.path.join(results_dir, name)
+        return os.path.join(output_dir or results_dir, name)
 
     atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title))
     atomic_text(out("report.csv"), summary.to_csv(index=False))
@@ -598,6 +602,8 @@ class Args:
     """also a bar chart of actual scores (scores.png)"""
     title: str = ""
     """the report's title (empty: the folder's name)"""
+    output_dir: str | None = None
+    """where the report's files go (None: RESULTS_DIR/report, a folder of its own beside the runs)"""
 
 
 def main(args: Args) -> int:
@@ -605,7 +611,13 @@ def main(args: Args) -> int:
         raise SystemExit(f"report.py: error: no such folder: {args.results_dir}")
     if args.window < 1:
         raise SystemExit("report.py: error: --window must be positive")
-    return 0 if report(args.results_dir, args.window, args.bars, args.title)["runs"] else 1
+    output_dir = args.output_dir or os.path.join(args.results_dir, "report")
+    existing = os.path.abspath(output_dir)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        raise SystemExit(f"report.py: error: --output-dir {output_dir}: {existing} is a file")
+    return 0 if report(args.results_dir, args.window, args.bars, args.title, output_dir)["runs"] else 1
 
 
 if __name__ == "__main__":

@@ -155,6 +155,22 @@ def hand_run(path, returns, steps, **args):
                                                  "args": {"env_id": "Hopper-v4", **args}}))
 
 
+def test_the_report_of_a_folder_of_runs_goes_to_a_folder_of_its_own(tmp_path):
+    runs = tmp_path / "runs"
+    for seed in (1, 2):
+        hand_run(runs / f"Hopper-v4__sac_ofe__{seed}__1", [1.0, 2.0], [10_000, 20_000], seed=seed, no_ofe=True)
+    before = sorted(os.listdir(runs))
+    assert report.main(report.Args(results_dir=str(runs), window=10_000)) == 0
+    assert sorted(os.listdir(runs)) == sorted(before + ["report"])  # nothing among the runs
+    assert {"report.md", "report.csv", "evaluations_long.csv", "curves.png"} <= set(os.listdir(runs / "report"))
+    # run again, the report folder is not taken for a run, and --output-dir chooses another place
+    assert report.main(report.Args(results_dir=str(runs), output_dir=str(tmp_path / "elsewhere"))) == 0
+    assert "| Hopper-v4 | SAC | 2 |" in (tmp_path / "elsewhere" / "report.md").read_text()
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(SystemExit, match="report.py: error: --output-dir .*a-file is a file"):
+        report.main(report.Args(results_dir=str(runs), output_dir=str(tmp_path / "a-file" / "report")))
+
+
 def test_the_actual_score_leaves_out_the_random_phase(tmp_path):
     # a 20k run (10k random steps, evaluations every 5k) scored over a 100k window: the evaluations at 5k and 10k
     # scored a policy that had not learnt (the 199.6 included them)

@@ -230,10 +230,10 @@ def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path):
     write_run(tmp_path / "runs" / "b", "Hopper-v4", "SAC", "SAC", "raw", 2, [3.0, 4.0])
     proc = report_cli(tmp_path / "runs", "--window", 10_000, "--title", "by hand")
     assert proc.returncode == 0, proc.stderr
-    assert (tmp_path / "runs" / "report.md").read_text().startswith("# by hand")
+    assert (tmp_path / "runs" / "report" / "report.md").read_text().startswith("# by hand")  # beside the runs
     for name in ("report.csv", "ratios.csv", "curves.csv", "scores.csv", "evaluations_long.csv", "aggregates.csv",
                  "profile.csv", "curves.png", "profile.png"):
-        assert (tmp_path / "runs" / name).exists(), name
+        assert (tmp_path / "runs" / "report" / name).exists(), name
     assert "Warning" not in proc.stderr
     (tmp_path / "empty").mkdir()
     for args, message in (((tmp_path / "nope",), "no such folder"), ((tmp_path / "empty",), "no readable runs"),
