@@ -1,7 +1,7 @@
 """Run a benchmark suite: plan -> launch -> report.
 
     python benchmark/run.py --suite smoke                      # every script, tiny budgets (CI runs it)
-    python benchmark/run.py --suite quick                      # does a change help or hurt learning? ~1 h
+    python benchmark/run.py --suite quick                      # does a change help or hurt learning? 1.2-3 h
     python benchmark/run.py --suite paper --dry-run            # Table 1: every command and its cost
     python benchmark/run.py --suite paper --envs Hopper-v4 --methods sac-ofe sac --seeds 1 2
     python benchmark/run.py --suite ablation --launcher ray --ray-address auto

@@ -106,7 +106,9 @@ SUITES = {
     "smoke": Suite("every script and a few flags on Hopper-v4, tiny budgets: a minute or two",
                    ("Hopper-v4",), ("sac-ofe", "sac", "sac-no-bn", "td3-ofe", "ppo-ofe", "ml-sac-third"), 2, 400,
                    window=200, script_flags=SMOKE_FLAGS, checkpoint_frequency=250),
-    "quick": Suite("SAC (OFE) against SAC on HalfCheetah-v4 and Hopper-v4, 30k steps: about an hour on 2 cores",
+    # the time is the plan's (--dry-run), from EST_SPS: 2.4 CPU-hours on the Xeon, 5.9 on the AMD EPYC
+    "quick": Suite("SAC (OFE) against SAC on HalfCheetah-v4 and Hopper-v4, 30k steps: 1.2 h on 2 workers of the Intel "
+                   "Xeon, 3.0 h of the AMD EPYC (--dry-run: this machine's)",
                    ("HalfCheetah-v4", "Hopper-v4"), ("sac-ofe", "sac"), 3, 30_000, window=10_000,
                    flags=("--learning-starts", "5000", "--ofe-pretrain-steps", "5000", "--eval-frequency", "2500"),
                    checkpoint_frequency=10_000),

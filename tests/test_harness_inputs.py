@@ -3,6 +3,7 @@ plan called as run.py calls it."""
 
 import json
 import os
+import re
 import sys
 
 import gymnasium as gym
@@ -16,6 +17,7 @@ from conftest import ROOT, TINY_ARGS, load_script
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
 import run as harness_module  # noqa: E402
+import suites  # noqa: E402
 
 
 def plan_of(*argv):
@@ -193,3 +195,15 @@ def test_the_actual_score_leaves_out_the_random_phase(tmp_path):
     # a window shorter than the run after its random phase is as before: the last 5k steps, 700
     curve = pd.DataFrame({"global_step": steps, "return_mean": returns})
     assert report.actual_score(curve, 5_000, 10_000) == 700.0
+
+
+def test_the_quick_suites_hours_are_its_own_plans(tmp_path, capsys, monkeypatch):
+    # its description said "about an hour on 2 cores" while its plan said 3.0 h on 2 workers (issue 41, item 7)
+    said = re.findall(r"([0-9.]+) h (?:on 2 workers )?of the (Intel Xeon|AMD EPYC)", suites.SUITES["quick"].description)
+    assert len(said) == 2, suites.SUITES["quick"].description
+    cpus = {"Intel Xeon": "Intel(R) Xeon(R) Processor", "AMD EPYC": "AMD EPYC"}
+    for hours, cpu in said:
+        monkeypatch.setattr(harness_module.report, "cpu_name", lambda name=cpus[cpu]: name)
+        args = harness_module.parse(["--suite", "quick", "--workers", "2", "--results-dir", str(tmp_path), "--dry-run"])
+        assert harness_module.main(args) == 0
+        assert f", {hours} h on 2 workers)" in capsys.readouterr().out.splitlines()[0], (cpu, hours)
