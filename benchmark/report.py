@@ -1,7 +1,7 @@
 """Seeds -> the paper's measures, tables and plots, for any folder of runs.
 
-    python benchmark/report.py benchmark/results/quick             # also run at the end of run.py
-    python benchmark/report.py runs/ --window 50000                # runs made by hand with --output-dir
+    python benchmark/report.py runs/ --window 50000                # runs made by hand: the files go to runs/report/
+    python benchmark/report.py benchmark/results/quick --output-dir benchmark/results/quick   # as run.py writes it
 
 For each (task, method): the step-score curve (mean and std over seeds at the evaluation steps all
 seeds reached); the actual score (each seed's mean step score over its last `window` steps, then the
@@ -47,6 +47,7 @@ class Run:
     role: str  # "ofe", "raw" or ""
     seed: int
     curve: pd.DataFrame  # global_step, return_mean
+    random_steps: int = 0  # its random phase (--learning-starts): no evaluation at or before it is in a window
 
 
 def describe(config: dict) -> tuple:
@@ -69,6 +70,19 @@ def describe(config: dict) -> tuple:
             if args.get(k, default) != default]
     suffix = " ".join(ablation + arch)
     return f"{algo} (OFE)" + (f" {suffix}" if suffix else ""), algo, "" if suffix else "ofe"
+
+
+def random_phase(config: dict | None, meta: dict | None) -> int:
+    """The steps of uniformly random actions a run began with: its --learning-starts (config.json's, else the
+    harness's command line in run.json), none for PPO without an OFENet to pre-train; 0 where neither says."""
+    if config is not None and isinstance(config.get("args"), dict):
+        args = config["args"]
+        if "horizon" in args and any(args.get(f) for f in ("no_ofe", "same_params", "no_aux")):
+            return 0
+        return int(args.get("learning_starts", 0) or 0)
+    if meta is not None and "script" in meta and isinstance(meta.get("command"), list):
+        return suites.random_steps(meta["script"], [str(c) for c in meta["command"]])
+    return 0
 
 
 def load_runs(results_dir: str) -> tuple:
@@ -108,7 +122,7 @@ def load_runs(results_dir: str) -> tuple:
         except (OSError, ValueError, KeyError, TypeError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
             problems.append(f"{root}: skipped, unreadable ({type(e).__name__}: {e})")
             continue
-        runs.append(Run(root, env_id, label, algo, role, int(seed), curve))
+        runs.append(Run(root, env_id, label, algo, role, int(seed), curve, random_phase(config, meta)))
     return runs, problems
 
 
@@ -211,10 +225,14 @@ def last_step(run_dir: str):
         return None
 
 
-def actual_score(curve: pd.DataFrame, window: int) -> float:
-    """Mean step score over the run's last `window` steps (its whole run, if shorter)."""
+def actual_score(curve: pd.DataFrame, window: int, random_steps: int = 0) -> float:
+    """Mean step score over the run's last `window` steps (its whole run, if shorter), less the evaluations at or
+    before the end of its random phase (`random_steps`): those score a policy that has not learnt. A run evaluated
+    only there is scored by its last evaluation."""
     last = curve["global_step"].iloc[-1]
-    return float(curve.loc[curve["global_step"] > last - window, "return_mean"].mean())
+    start = max(last - window, random_steps)
+    scored = curve.loc[curve["global_step"] > start, "return_mean"]
+    return float(scored.mean() if len(scored) else curve["return_mean"].iloc[-1])
 
 
 def long_format(runs: list) -> pd.DataFrame:
@@ -238,7 +256,7 @@ def summarize(runs: list, window: int) -> tuple:
         wide = pd.concat([r.curve.set_index("global_step")["return_mean"].rename(r.seed) for r in group], axis=1)
         common = wide.dropna()  # the evaluation steps every seed reached
         mean, std = common.mean(axis=1), common.std(axis=1, ddof=0)
-        actual = [actual_score(r.curve, window) for r in group]
+        actual = [actual_score(r.curve, window, r.random_steps) for r in group]
         low, high = t_interval(actual)
         rows.append({"env_id": env_id, "method": label, "algo": group[0].algo, "role": group[0].role,
                      "seeds": len(group), "final_step": int(common.index.max()) if len(common) else 0,
@@ -392,7 +410,8 @@ def interval_text(low, high, n, digits=1, what="", why="") -> str:
 def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
              problems: list, title: str) -> str:
     lines = [f"# {title}", "",
-             f"Actual score: each seed's mean step score over its last {window:,} steps, mean ± std over seeds, "
+             f"Actual score: each seed's mean step score over its last {window:,} steps (less any evaluation at or "
+             "before its --learning-starts: the random phase), mean ± std over seeds, "
              "with a 95% Student's t interval of the mean (n seeds, n - 1 degrees of freedom; one seed has none). "
              "Table 1: the highest mean-over-seeds step score, at the step given. The paper's values are its "
              "Table 1 (v2 tasks, 5 seeds, 1M steps).", "",
@@ -531,9 +550,11 @@ def atomic_text(path: str, text: str):
     os.replace(path + ".tmp", path)
 
 
-def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "") -> dict:
+def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
+           output_dir: str | None = None) -> dict:
     """Write report.md, report.csv, ratios.csv, curves.csv, scores.csv, evaluations_long.csv, aggregates.csv,
-    profile.csv and plots into results_dir; returns what it found."""
+    profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report at its folder's
+    top); returns what it found."""
     runs, problems = load_runs(results_dir)
     runs, repeated = one_run_per_seed(runs, results_dir)
     problems += [repeated] if repeated else []
@@ -548,8 +569,10 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"
 
+    os.makedirs(output_dir or results_dir, exist_ok=True)
+
     def out(name):
-        return os.path.join(results_dir, name)
+        return os.path.join(output_dir or results_dir, name)
 
     atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title))
     atomic_text(out("report.csv"), summary.to_csv(index=False))
@@ -579,6 +602,8 @@ class Args:
     """also a bar chart of actual scores (scores.png)"""
     title: str = ""
     """the report's title (empty: the folder's name)"""
+    output_dir: str | None = None
+    """where the report's files go (None: RESULTS_DIR/report, a folder of its own beside the runs)"""
 
 
 def main(args: Args) -> int:
@@ -586,7 +611,13 @@ def main(args: Args) -> int:
         raise SystemExit(f"report.py: error: no such folder: {args.results_dir}")
     if args.window < 1:
         raise SystemExit("report.py: error: --window must be positive")
-    return 0 if report(args.results_dir, args.window, args.bars, args.title)["runs"] else 1
+    output_dir = args.output_dir or os.path.join(args.results_dir, "report")
+    existing = os.path.abspath(output_dir)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        raise SystemExit(f"report.py: error: --output-dir {output_dir}: {existing} is a file")
+    return 0 if report(args.results_dir, args.window, args.bars, args.title, output_dir)["runs"] else 1
 
 
 if __name__ == "__main__":
