@@ -175,8 +175,12 @@ class OFENet(nn.Module):
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, not {activation!r}")
         if block not in ("densenet", "mlp", "resnet"):
             raise ValueError(f"block must be densenet, mlp or resnet, not {block!r}")
-        if num_layers < 1 or total_units < 1:
-            raise ValueError("num_layers and total_units must be positive")
+        # sizes are ints (numpy's too): 2.0 layers or 0 inputs would build a network that fails, or trains, later
+        for name, value, least in (("obs_dim", obs_dim, 1), ("act_dim", act_dim, 1 if action_branch else 0),
+                                   ("num_layers", num_layers, 1), ("total_units", total_units, 1),
+                                   ("target_dim", 0 if target_dim is None else target_dim, 0)):
+            if isinstance(value, bool) or not hasattr(value, "__index__") or value < least:
+                raise ValueError(f"{name} must be an int of at least {least}, not {value!r}")
         if block == "densenet" and total_units % num_layers:
             raise ValueError(f"total_units ({total_units}) must be divisible by num_layers ({num_layers})")
         if block == "resnet" and num_layers % 2:

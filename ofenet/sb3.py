@@ -20,7 +20,7 @@ auxiliary updates on those transitions. f_pred predicts the next observation les
 import inspect
 import numbers
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch as th
@@ -171,7 +171,11 @@ class OFEAlgorithmMixin:
     def _check_ofe_args(cls, policy, env, ofe_kwargs, pretrain_steps, lr, batch_size, learning_starts,
                         kwargs) -> dict:
         """Every mistake in the OFENet's settings as one ValueError, before anything is built."""
-        name, ofe_kwargs = cls.__name__, dict(ofe_kwargs or {})
+        name = cls.__name__
+        if not (ofe_kwargs is None or isinstance(ofe_kwargs, Mapping)):  # a list of values: dict() would raise
+            raise ValueError(f"{name}: ofe_kwargs must be a dict of the OFENet's settings ({list(OFE_KWARGS)}), "
+                             f"not {ofe_kwargs!r}")
+        ofe_kwargs = dict(ofe_kwargs or {})
         unknown = sorted(set(ofe_kwargs) - set(OFE_KWARGS))
         if unknown:
             raise ValueError(f"{name}: unknown ofe_kwargs {unknown}; the keys are {list(OFE_KWARGS)}")

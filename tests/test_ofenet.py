@@ -1,6 +1,9 @@
 """The OFENet against the facts of the paper and the authors' release (../shared/reference-notes.md)."""
 
+import re
+
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
@@ -145,3 +148,18 @@ def test_make_env_refuses_discrete_actions():
     with pytest.raises(SystemExit, match="Discrete"):
         ru.make_env("CartPole-v1", {})
     assert isinstance(ru.make_env("Hopper-v5", {}).action_space, gym.spaces.Box)
+
+
+def test_ofenet_sizes_that_are_not_ints_of_at_least_one_are_refused():
+    import ofenet
+
+    for OFENet in (ofenet.OFENet, s.OFENet):
+        for kwargs, message in ((dict(num_layers=2.0), "num_layers must be an int of at least 1, not 2.0"),
+                                (dict(total_units=240.0), "total_units must be an int of at least 1, not 240.0"),
+                                (dict(obs_dim=0), "obs_dim must be an int of at least 1, not 0"),
+                                (dict(act_dim=0), "act_dim must be an int of at least 1, not 0"),
+                                (dict(target_dim=-1), "target_dim must be an int of at least 0, not -1"),
+                                (dict(num_layers=True), "num_layers must be an int of at least 1, not True")):
+            with pytest.raises(ValueError, match=re.escape(message)):
+                OFENet(**{"obs_dim": 11, "act_dim": 3, **kwargs})
+    assert ofenet.OFENet(np.int64(11), 0, action_branch=False, num_layers=np.int64(2)).dim_z_o == 251

@@ -238,6 +238,8 @@ def test_save_and_load_give_identical_actions(trained, tmp_path):
 
 BAD = [
     (dict(ofe_kwargs=dict(num_layer=6)), r"unknown ofe_kwargs \['num_layer'\]"),
+    (dict(ofe_kwargs=[6, 240]), r"ofe_kwargs must be a dict of the OFENet's settings .*, not \[6, 240\]"),
+    (dict(ofe_kwargs=dict(num_layers=2.0)), r"num_layers must be an int of at least 1, not 2.0"),
     (dict(ofe_kwargs=dict(num_layers=7)), r"total_units \(240\) must be divisible by num_layers \(7\)"),
     (dict(ofe_kwargs=dict(activation="gelu")), r"activation must be one of"),
     (dict(ofe_kwargs=dict(target_dim=12)), r"target_dim \(12\) must lie in \[0, obs_dim=11\]"),
