@@ -404,7 +404,7 @@ def main(args: Args) -> str:
     return run.finish({"script": os.path.basename(__file__), "obs_dim": obs_dim, "act_dim": act_dim,
                        "hidden_dims": agent.hidden_dims,
                        **{k: m.state_dict() for k, m in agent.modules().items()}},
-                      [env, *eval_envs])
+                      [env, *eval_envs], args.total_timesteps, log_means.pop())  # checked finite first
 
 
 if __name__ == "__main__":

@@ -121,17 +121,59 @@ RATES = {"gamma": ("[0, 1]", lambda x: 0 <= x <= 1), "tau": ("(0, 1]", lambda x:
          "gae_lambda": ("[0, 1]", lambda x: 0 <= x <= 1), "clip_coef": ("(0, 1)", lambda x: 0 < x < 1)}
 
 
+SEED_MAX = 2**32 - 1  # numpy's seeds: 0 to 2**32 - 1
+
+
+def parse_env_kwargs(text: str) -> dict:
+    """--env-kwargs as a dict: a JSON object, with finite numbers only (JSON's NaN and Infinity would train on NaN
+    rewards) and no render_mode (the scripts choose it: a window of "human" aborts headless machines)."""
+    try:
+        env_kwargs = json.loads(text)
+    except json.JSONDecodeError as e:
+        fail(f"--env-kwargs is not valid JSON ({e.msg}): {text!r}")
+    if not isinstance(env_kwargs, dict):
+        fail(f"--env-kwargs must be a JSON object, not {text!r}")
+    if "render_mode" in env_kwargs:
+        fail(f"--env-kwargs may not set render_mode ({env_kwargs['render_mode']!r}): the scripts render for videos "
+             "themselves (--capture-video)")
+
+    def numbers(value, key):
+        if isinstance(value, dict):
+            for k, v in value.items():
+                yield from numbers(v, k)
+        elif isinstance(value, list):
+            for v in value:
+                yield from numbers(v, key)
+        elif isinstance(value, float):
+            yield key, value
+    for key, value in numbers(env_kwargs, None):
+        if not math.isfinite(value):
+            fail(f"--env-kwargs holds a non-finite number ({key}: {value}): {text!r}")
+    return env_kwargs
+
+
+def check_numbers(args: dict):
+    """Learning rates, --alpha, noise scales, --obs-clip and --seed outside the range where they mean anything (each
+    test is one that NaN fails too)."""
+    flag = lambda name: "--" + name.replace("_", "-")
+    for name, value in args.items():
+        if (name.endswith("_lr") or name in ("learning_rate", "alpha")) and not 0 < value < math.inf:
+            fail(f"{flag(name)} must be positive and finite, not {value}")
+    for name in ("exploration_noise", "policy_noise", "noise_clip"):
+        if name in args and not 0 <= args[name] < math.inf:
+            fail(f"{flag(name)} must not be negative, not {args[name]}")
+    if "obs_clip" in args and not args["obs_clip"] > 0:
+        fail(f"--obs-clip must be positive, not {args['obs_clip']}")
+    if "seed" in args and not 0 <= args["seed"] <= SEED_MAX:
+        fail(f"--seed must lie in [0, 2**32 - 1] (numpy's seeds), not {args['seed']}")
+
+
 def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_phase: str | None = None,
                 pretrain: tuple | None = None) -> dict:
     """The refusals every script shares, before anything is built; returns the env kwargs. `random_phase` names the
     flag of the random-action steps when the run has such a phase, `pretrain` the flags of the pre-training's updates
     and minibatch (steps, batch) on them."""
-    try:
-        env_kwargs = json.loads(args["env_kwargs"])
-    except json.JSONDecodeError as e:
-        fail(f"--env-kwargs is not valid JSON ({e.msg}): {args['env_kwargs']!r}")
-    if not isinstance(env_kwargs, dict):
-        fail(f"--env-kwargs must be a JSON object, not {args['env_kwargs']!r}")
+    env_kwargs = parse_env_kwargs(args["env_kwargs"])
     flag = lambda name: "--" + name.replace("_", "-")
     ablations = [f for f in ("no_aux", "no_bn", "freeze_ofe") if args.get(f)]
     raw = [f for f in ("no_ofe", "same_params") if args.get(f)]
@@ -145,6 +187,7 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
     for name in ("seed", "checkpoint_frequency", "threads", *non_negative):
         if args[name] < 0:
             fail(f"{flag(name)} must not be negative, not {args[name]}")
+    check_numbers(args)
     # after the sign checks: a size that does not divide is the message for positive sizes only
     if args.get("ofe_block") == "densenet" and args["ofe_units"] % args["ofe_layers"]:
         fail(f"--ofe-units ({args['ofe_units']}) must be divisible by --ofe-layers ({args['ofe_layers']})")
@@ -154,6 +197,13 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
         if name in args and not within(args[name]):
             fail(f"{flag(name)} must lie in {interval}, not {args[name]}")
     learns_aux = not (raw or args.get("no_aux"))  # the OFENet's minibatches come from the replay too
+    # BatchNorm in training mode needs two samples: the auxiliary minibatches, or under --no-aux the critics'
+    if "ofe_layers" in args and not (raw or args.get("no_bn")):
+        batches = ("ofe_batch_size", "ofe_pretrain_batch_size") if learns_aux else ("batch_size", "minibatch_size")
+        for name in batches:
+            if name in args and args[name] < 2:
+                fail(f"{flag(name)} must be at least 2, not {args[name]}: the OFENet's BatchNorm needs two samples "
+                     "a minibatch (or pass --no-bn)")
     for buffer, batch in (("buffer_size", "batch_size"), ("buffer_size", "ofe_batch_size"),
                           ("buffer_size", "ml_batch_size"), ("ofe_buffer_size", "ofe_batch_size")):
         if "ofe" in batch and not learns_aux:
@@ -195,7 +245,7 @@ def make_env(env_id: str, env_kwargs: dict, render: bool = False) -> gym.Env:
     check_mujoco_gl()
     try:
         env = gym.make(env_id, **env_kwargs, **({"render_mode": "rgb_array"} if render else {}))
-    except gym.error.Error as e:
+    except (gym.error.Error, ImportError) as e:  # ImportError: the v2 and v3 tasks, moved to gymnasium-robotics
         fail(f"cannot make {env_id!r}: {e}")
     except (TypeError, ValueError) as e:
         fail(f"bad --env-kwargs for {env_id}: {e}")
@@ -203,6 +253,7 @@ def make_env(env_id: str, env_kwargs: dict, render: bool = False) -> gym.Env:
         fail(f"{env_id} has a {type(env.action_space).__name__} action space; this agent needs a continuous (Box) one")
     if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
         fail(f"{env_id} needs a flat Box observation space, not {env.observation_space}")
+    probe_env(env, env_id, env_kwargs)
     renderer = getattr(env.unwrapped, "mujoco_renderer", None)
     if render and renderer is not None:  # the task's own tracking camera, where it has one: the agent stays in view
         import mujoco
@@ -210,6 +261,30 @@ def make_env(env_id: str, env_kwargs: dict, render: bool = False) -> gym.Env:
         track = mujoco.mj_name2id(env.unwrapped.model, mujoco.mjtObj.mjOBJ_CAMERA, "track")
         renderer.camera_id = track if track >= 0 else renderer.camera_id
     return gym.wrappers.RecordEpisodeStatistics(env)
+
+
+def probe_env(env: gym.Env, env_id: str, env_kwargs: dict):
+    """One reset and one step of the action midway between the bounds (no random generator is drawn from): an env
+    kwarg of the wrong type (a string for a weight) fails here, before anything is written, not at the run's first
+    step. The runs seed their resets, so the probe changes none of their episodes."""
+    space = env.action_space
+    action = np.clip(np.where(np.isfinite(space.low) & np.isfinite(space.high), (space.low + space.high) / 2, 0),
+                     space.low, space.high).astype(space.dtype)
+    try:
+        env.reset(seed=0)
+        obs, reward = env.step(action)[:2]
+    except (TypeError, ValueError) as e:
+        fail(f"bad --env-kwargs for {env_id}: its first step fails ({type(e).__name__}: {first_line(e)})")
+    if not (np.isfinite(obs).all() and math.isfinite(reward)):
+        fail(f"{env_id} with --env-kwargs {json.dumps(env_kwargs)} gives a non-finite observation or reward at its "
+             "first step")
+    env.reset(seed=0)
+
+
+def first_line(e: BaseException) -> str:
+    """An exception's message in one line of at most 200 characters (its type's name where it has no message)."""
+    lines = str(e).strip().splitlines()
+    return lines[0][:200] if lines else type(e).__name__
 
 
 def default_target_dim(env: gym.Env) -> int:
@@ -595,7 +670,7 @@ def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
         if not os.path.isfile(os.path.join(run_dir, "checkpoint.pt")):
             fail(f"no checkpoint to resume in {run_dir} (is --checkpoint-frequency 0, or did the run end early?)")
     elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
-        if not args["overwrite"]:
+        if not args["overwrite"] and not failed_start(run_dir):
             fail(f"{run_dir} holds another run's results: pass --resume to continue it or --overwrite to replace it")
     try:
         os.makedirs(run_dir, exist_ok=True)
@@ -605,7 +680,33 @@ def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
     except OSError as e:
         fail(f"cannot write to the output directory {run_dir}: {e.strerror}")
     hold_run_lock(run_dir)  # before Run.start replaces anything of an earlier run
+    if not args["resume"] and failed_start(run_dir):  # a start that failed left its stubs: they go, as nothing else
+        for name in os.listdir(run_dir):
+            if name in ("config.json", "evaluations.csv") or name.startswith("events.out.tfevents"):
+                os.remove(os.path.join(run_dir, name))
     return run_dir
+
+
+def failed_start(run_dir: str) -> bool:
+    """Whether `run_dir` holds only what a start that failed before the run's first step left (config.json, an
+    evaluations.csv of no row, TensorBoard files of no value): nothing a rerun of the corrected command would lose."""
+    names = os.listdir(run_dir) if os.path.isdir(run_dir) else []
+    if "checkpoint.pt" in names or "model.pt" in names or "config.json" not in names:
+        return False
+    if "evaluations.csv" in names:
+        with open(os.path.join(run_dir, "evaluations.csv"), "rb") as f:
+            if len(f.read().splitlines()) > 1:
+                return False
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    for name in names:
+        if name.startswith("events.out.tfevents"):
+            try:
+                if any(event.HasField("summary") for event in EventFileLoader(os.path.join(run_dir, name)).Load()):
+                    return False
+            except Exception:  # a file it cannot read is kept, and so is the run
+                return False
+    return True
 
 
 def versions() -> dict:
@@ -621,6 +722,18 @@ def git_commit() -> str | None:
                               capture_output=True, text=True, timeout=10).stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+def check_finite(step: int, losses: dict, state_dicts: dict, kept: str):
+    """Refuse to write a checkpoint or model.pt that holds NaN or infinite values: the first non-finite loss (a mean
+    or a sum since the last log), else the first module's first non-finite weight, with the step."""
+    for name, value in losses.items():
+        if not math.isfinite(float(value)):
+            fail(f"non-finite {name} ({float(value)}) by step {step}; {kept}")
+    for module, weights in state_dicts.items():
+        for name, w in weights.items():
+            if isinstance(w, torch.Tensor) and w.is_floating_point() and not torch.isfinite(w).all():
+                fail(f"non-finite {module} weights ({name}) at step {step}; {kept}")
 
 
 class Run:
@@ -772,10 +885,10 @@ class Run:
         return self.next_checkpoint is not None and self.next_checkpoint <= step < self.args["total_timesteps"]
 
     def save_checkpoint(self, step: int, modules: dict, state: dict):
-        """The whole training state (`state`, with `modules`' weights checked finite) and every generator's."""
-        for name, m in modules.items():
-            if not all(torch.isfinite(p).all() for p in m.state_dict().values() if p.is_floating_point()):
-                fail(f"non-finite {name} weights at step {step}; {self.kept()}")
+        """The whole training state (`state`, with its losses and `modules`' weights checked finite) and every
+        generator's."""
+        losses = {k: v for key in ("log_means", "eval_means") for k, v in state.get(key, {}).get("sums", {}).items()}
+        check_finite(step, losses, {name: m.state_dict() for name, m in modules.items()}, self.kept())
         self.writer.flush()  # what was logged up to the checkpoint is on disk before the checkpoint claims its step
         rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
@@ -784,8 +897,11 @@ class Run:
         freq = self.args["checkpoint_frequency"]
         self.next_checkpoint = (step // freq + 1) * freq
 
-    def finish(self, model: dict, envs: list):
-        """model.pt (the networks' weights and what evaluate.py needs to rebuild them), then close everything."""
+    def finish(self, model: dict, envs: list, step: int | None = None, losses: dict | None = None):
+        """model.pt (the networks' weights and what evaluate.py needs to rebuild them), then close everything. The
+        losses since the last log (`losses`) and every weight are checked finite first, at `step` (the last)."""
+        check_finite(self.args["total_timesteps"] if step is None else step, losses or {},
+                     {k: v for k, v in model.items() if isinstance(v, dict)}, self.kept())
         model = {"args": self.args, "versions": versions(), **model}
         atomic_write(os.path.join(self.dir, "model.pt"), lambda f: torch.save(model, f))
         self.writer.close()

@@ -175,3 +175,145 @@ def test_negative_threads_in_the_other_scripts_are_one_line(tmp_path, script):
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
     assert errors == [f"{os.path.basename(script)}: error: --threads must be positive, not -1"]
+
+
+# Issue 41: numbers outside the range where they mean anything; before, each trained on NaN (and exited 0) or
+# ended in a traceback (torch's "Invalid learning rate", math.log's "math domain error", numpy's seed range,
+# BatchNorm's "Expected more than 1 value per channel", a glfw abort, a TypeError at the first step).
+NUMBERS_BAD = {
+    "sac_ofe.py": [(["--policy-lr", "inf"], "--policy-lr must be positive and finite, not inf"),
+                   (["--q-lr", "-0.001"], "--q-lr must be positive and finite, not -0.001"),
+                   (["--ofe-lr", "0"], "--ofe-lr must be positive and finite, not 0.0"),
+                   (["--alpha", "0"], "--alpha must be positive and finite, not 0.0"),
+                   (["--alpha", "-1"], "--alpha must be positive and finite, not -1.0"),
+                   (["--alpha", "nan"], "--alpha must be positive and finite, not nan"),
+                   (["--seed", "4294967296"], "--seed must lie in [0, 2**32 - 1] (numpy's seeds), not 4294967296"),
+                   (["--ofe-batch-size", "1"], "--ofe-batch-size must be at least 2, not 1: the OFENet's BatchNorm"),
+                   (["--no-aux", "--batch-size", "1"],
+                    "--batch-size must be at least 2, not 1: the OFENet's BatchNorm"),
+                   (["--env-kwargs", '{"ctrl_cost_weight": NaN}'],
+                    "--env-kwargs holds a non-finite number (ctrl_cost_weight: nan)"),
+                   (["--env-kwargs", '{"healthy_z_range": [0.7, Infinity]}'],
+                    "--env-kwargs holds a non-finite number (healthy_z_range: inf)"),
+                   (["--env-kwargs", '{"render_mode": "human"}'], "--env-kwargs may not set render_mode ('human')"),
+                   (["--env-kwargs", '{"ctrl_cost_weight": "abc"}'],
+                    "bad --env-kwargs for Hopper-v4: its first step fails (TypeError: "),
+                   (["--env-id", "Hopper-v2"], "cannot make 'Hopper-v2': The mujoco v2 and v3 based environments "
+                                               "have been moved to the gymnasium-robotics project")],
+    "td3_ofe.py": [(["--learning-rate", "-1"], "--learning-rate must be positive and finite, not -1.0"),
+                   (["--ofe-lr", "nan"], "--ofe-lr must be positive and finite, not nan"),
+                   (["--exploration-noise", "-0.1"], "--exploration-noise must not be negative, not -0.1"),
+                   (["--policy-noise", "nan"], "--policy-noise must not be negative, not nan"),
+                   (["--noise-clip", "-0.5"], "--noise-clip must not be negative, not -0.5"),
+                   (["--ofe-batch-size", "1"], "--ofe-batch-size must be at least 2, not 1")],
+    "ppo_ofe.py": [(["--learning-rate", "-0.1"], "--learning-rate must be positive and finite, not -0.1"),
+                   (["--ofe-lr", "-1"], "--ofe-lr must be positive and finite, not -1.0"),
+                   (["--obs-clip", "0"], "--obs-clip must be positive, not 0.0"),
+                   (["--ofe-batch-size", "1"], "--ofe-batch-size must be at least 2, not 1"),
+                   (["--ofe-pretrain-batch-size", "1"], "--ofe-pretrain-batch-size must be at least 2, not 1")],
+    "ml_sac.py": [(["--ml-lr", "-1"], "--ml-lr must be positive and finite, not -1.0"),
+                  (["--alpha", "0"], "--alpha must be positive and finite, not 0.0"),
+                  (["--seed", "4294967296"], "--seed must lie in [0, 2**32 - 1]")],
+}
+
+
+@pytest.mark.parametrize("script,case", [(s, i) for s, cases in NUMBERS_BAD.items() for i in range(len(cases))])
+def test_numbers_outside_their_range_are_one_line_before_anything_is_written(tmp_path, script, case):
+    flags, expected = NUMBERS_BAD[script][case]
+    m, args = parse(script, flags, tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        m.main(args)
+    message = str(exit_info.value)
+    assert message.startswith(f"{script}: error: {expected}") and "\n" not in message
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_seed_at_numpys_bound_is_taken(tmp_path):
+    _, args = parse("sac_ofe.py", ["--seed", str(2**32 - 1)], tmp_path)
+    assert load_script("sac_ofe.py").check_args(args) == {}
+
+
+# (the flag, where the NaN is put in, what the line names); --log-frequency 1000 is past the run's 300 steps: the
+# checks at the logs never run, so the checkpoint's and model.pt's own checks are the ones that refuse
+NAN_AT = {"weights": ("actor", "non-finite actor weights (fc1.weight) at step 300; no checkpoint was written"),
+          "loss": ("qf_loss", "non-finite qf_loss (nan) by step 300; no checkpoint was written")}
+
+
+@pytest.mark.parametrize("where", sorted(NAN_AT))
+def test_a_run_that_ends_non_finite_writes_no_model(tmp_path, monkeypatch, where):
+    import torch
+
+    m, args = parse("sac_ofe.py", ["--log-frequency", "1000"], tmp_path)
+    update, (name, expected), updates = m.Agent.update, NAN_AT[where], []
+
+    def poisoned(agent, batch):  # the last update (of 200: steps 101 to 300) turns NaN
+        out = update(agent, batch)
+        updates.append(1)
+        if len(updates) == 200:
+            if where == "weights":
+                with torch.no_grad():
+                    agent.actor.fc1.weight[0, 0] = float("nan")
+            else:
+                out[name] = torch.tensor(float("nan"))
+        return out
+
+    monkeypatch.setattr(m.Agent, "update", poisoned)
+    with pytest.raises(SystemExit) as exit_info:
+        m.main(args)
+    assert str(exit_info.value) == f"sac_ofe.py: error: {expected}"
+    assert not (tmp_path / "run" / "model.pt").exists()
+
+
+def test_a_checkpoint_is_not_written_over_a_non_finite_loss(tmp_path, monkeypatch):
+    import torch
+
+    m, args = parse("sac_ofe.py", ["--log-frequency", "1000", "--checkpoint-frequency", "150"], tmp_path)
+    update = m.Agent.update
+    monkeypatch.setattr(m.Agent, "update", lambda agent, batch: {**update(agent, batch),
+                                                                 "actor_loss": torch.tensor(float("inf"))})
+    with pytest.raises(SystemExit) as exit_info:
+        m.main(args)
+    message = str(exit_info.value)
+    step = int(re.search(r"by step (\d+);", message).group(1))
+    assert message.startswith("sac_ofe.py: error: non-finite actor_loss (inf) by step ") and 150 <= step < 300
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def test_a_start_that_failed_leaves_nothing_that_blocks_the_same_folder(tmp_path, monkeypatch):
+    """A crash after config.json was written, before the first step (an eval env that fails to build): the corrected
+    command runs in the same --output-dir without --overwrite."""
+    import run_utils as ru
+
+    m, args = parse("sac_ofe.py", [], tmp_path)
+    make_env, calls = ru.make_env, []
+
+    def second_fails(*a, **k):
+        calls.append(a)
+        if len(calls) == 2:  # the first eval env: after Run.start
+            raise RuntimeError("a crash before the first step")
+        return make_env(*a, **k)
+
+    monkeypatch.setattr(ru, "make_env", second_fails)
+    with pytest.raises(RuntimeError):
+        m.main(args)
+    assert (tmp_path / "run" / "config.json").exists()  # the stub that blocked the rerun
+    monkeypatch.setattr(ru, "make_env", make_env)
+    assert m.main(args) == str(tmp_path / "run")
+    assert (tmp_path / "run" / "model.pt").exists()
+    assert len([n for n in os.listdir(tmp_path / "run") if n.startswith("events.out")]) == 1  # the stub's went
+    with pytest.raises(SystemExit, match="holds another run's results"):  # a run that trained is kept
+        m.main(args)
+
+
+
+# the command line's own promise, in a fresh interpreter: one line, status 1, no traceback (before: math.log's
+# "math domain error" and torch's "Invalid learning rate" in a worker, each a traceback)
+@pytest.mark.parametrize("script,flags,line", [
+    ("sac_ofe.py", [*TINY_ARGS["sac_ofe.py"], "--alpha", "0"], "--alpha must be positive and finite, not 0.0"),
+    ("arch_search.py", ["--learning-rate", "-1", "--train-transitions", "300", "--test-transitions", "100"],
+     "--learning-rate must be positive and finite, not -1.0")])
+def test_numbers_that_gave_tracebacks_are_one_line_on_the_command_line(tmp_path, script, flags, line):
+    proc = run_script(script, "--output-dir", tmp_path / "run", *flags, check=False)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert [e for e in proc.stderr.splitlines() if "error:" in e] == [f"{script}: error: {line}"]
+    assert not (tmp_path / "run").exists()
