@@ -15,6 +15,7 @@ networks are scored instead, and the output says so. The result goes to RUN_DIR/
 import csv
 import importlib.util
 import json
+import math
 import os
 from dataclasses import dataclass
 from typing import Annotated
@@ -70,7 +71,7 @@ def from_checkpoint(path: str) -> dict:
         state = torch.load(path, map_location="cpu", weights_only=False)  # ours: it holds the RNGs' states
         args, modules, step = state["args"], state["agent"]["modules"], state["step"]
     except Exception as e:  # a truncated or foreign file fails in many ways
-        ru.fail(f"cannot read {path} ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
+        ru.fail(f"cannot read {path} ({type(e).__name__}: {ru.first_line(e)})")
     env = ru.make_env(args["env_id"], json.loads(args["env_kwargs"]))
     target_dim = ru.target_dim_for(env, args["ofe_target_dim"]) if "ofe_target_dim" in args else None
     model = {"args": args, "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
@@ -88,7 +89,7 @@ def load_agent(run_dir: str):
             model = torch.load(path, map_location="cpu", weights_only=True)
             model["args"], model["obs_dim"]
         except Exception as e:  # a truncated or foreign file fails in many ways
-            ru.fail(f"cannot read {path} ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
+            ru.fail(f"cannot read {path} ({type(e).__name__}: {ru.first_line(e)})")
     elif os.path.isfile(checkpoint):
         path, model = checkpoint, from_checkpoint(checkpoint)
     else:
@@ -107,7 +108,7 @@ def load_agent(run_dir: str):
             module.load_state_dict(model[key])
     except (TypeError, KeyError, RuntimeError) as e:  # unknown flags, missing networks, other shapes
         ru.fail(f"{path} does not fit today's {name} (made by another version of it?): "
-                f"{type(e).__name__}: {str(e).splitlines()[0][:200]}")
+                f"{type(e).__name__}: {ru.first_line(e)}")
     return script, agent, args, model
 
 
@@ -127,6 +128,9 @@ def main(args: Args) -> dict:
     for name in ("episodes",):
         if getattr(args, name) < 1:
             ru.fail(f"--{name} must be positive, not {getattr(args, name)}")
+    if not 0 <= args.seed <= ru.SEED_MAX - args.episodes + 1:  # episode i resets with seed + i
+        ru.fail(f"--seed must lie in [0, {ru.SEED_MAX - args.episodes + 1}] (numpy's seeds: episode i resets with "
+                f"--seed + i), not {args.seed}")
     if args.check and (args.stochastic or args.capture_video):
         ru.fail("--check replays the run's own deterministic evaluation: it takes no --stochastic or --capture-video")
     video_dir = args.video_dir or os.path.join(args.run_dir, "videos")
@@ -136,6 +140,14 @@ def main(args: Args) -> dict:
             existing = os.path.dirname(existing)
         if not os.path.isdir(existing):
             ru.fail(f"cannot write videos to {video_dir}: {existing} is a file (see --video-dir)")
+        try:  # a folder that cannot be written fails here, not after every episode was filmed
+            os.makedirs(video_dir, exist_ok=True)
+            probe = os.path.join(video_dir, f".write-test{os.getpid()}")
+            with open(probe, "w"):
+                pass
+            os.remove(probe)
+        except OSError as e:
+            ru.fail(f"cannot write videos to {video_dir}: {e.strerror} (see --video-dir)")
     script, agent, run_args, model = load_agent(args.run_dir)
     step = model.get("checkpoint_step")
     if step is not None and args.check:
@@ -184,6 +196,9 @@ def main(args: Args) -> dict:
               f"i = 0 to {episodes - 1}")
     if args.check:
         c = result["check"]
+        if not math.isfinite(result["return_mean"]):  # "nan" would match a NaN run's evaluations.csv
+            ru.fail(f"--check: model.pt scores a non-finite return ({replayed}) on the seeds of step "
+                    f"{c['global_step']}: its policy is broken (non-finite weights or actions)")
         if not c["match"]:
             diff = float(replayed) - float(c["csv_return_mean"])
             ru.fail(f"--check: model.pt scores {replayed} on the seeds of step {c['global_step']}, evaluations.csv "

@@ -329,3 +329,46 @@ def test_the_docs_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
     video = "runs/film-example/videos/episode0.mp4"
     assert f"video: {video}" in out[1].splitlines() and (tmp_path / video).stat().st_size > 1000
     assert f"(`{video}`)" in open(os.path.join(ROOT, page)).read()  # where the page says it goes
+
+
+def test_a_zero_byte_model_pt_is_one_line(tmp_path):
+    """torch's EOFError has no message: the refusal's own str(e).splitlines()[0] was an IndexError (issue 41)."""
+    evaluate = load_script("evaluate.py")
+    (tmp_path / "model.pt").write_bytes(b"")
+    message = refusal(evaluate.main, evaluate.Args(str(tmp_path)))
+    assert message.startswith(f"evaluate.py: error: cannot read {tmp_path / 'model.pt'} (")
+
+
+@pytest.mark.parametrize("seed", [-1, 2**32 - 9])  # 10 episodes: seeds up to 2**32 - 10 + 9
+def test_seeds_outside_numpys_range_are_refused_before_the_run_is_read(runs, seed):
+    evaluate = load_script("evaluate.py")
+    message = refusal(evaluate.main, evaluate.Args(str(runs[("sac_ofe.py", ())]), seed=seed))
+    assert message == f"evaluate.py: error: --seed must lie in [0, {2**32 - 10}] (numpy's seeds: episode i resets " \
+                      f"with --seed + i), not {seed}"
+
+
+def test_a_video_dir_that_cannot_be_written_is_refused_before_any_episode(runs, monkeypatch):
+    evaluate = load_script("evaluate.py")
+    monkeypatch.setattr(ru, "video_backend", lambda: None)  # as where filming works
+    monkeypatch.setattr(ru, "evaluate", lambda *a: pytest.fail("an episode was played"))
+    video_dir = "/proc/ofenet-videos"  # not writable, by root either
+    message = refusal(evaluate.main, evaluate.Args(str(runs[("sac_ofe.py", ())]), capture_video=True,
+                                                   video_dir=video_dir, episodes=1))
+    assert message.startswith(f"evaluate.py: error: cannot write videos to {video_dir}: ")
+
+
+def test_check_fails_on_a_non_finite_return(runs, tmp_path):
+    """A policy of NaN weights scores NaN, and evaluations.csv's "nan" used to match it: "check passed"."""
+    evaluate = load_script("evaluate.py")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    model = torch.load(runs[("sac_ofe.py", ())] / "model.pt", weights_only=True)
+    model["actor"] = {k: torch.full_like(v, math.nan) if k.startswith("fc") else v for k, v in model["actor"].items()}
+    torch.save(model, run_dir / "model.pt")
+    rows = (runs[("sac_ofe.py", ())] / "evaluations.csv").read_text().splitlines()
+    fields = rows[-1].split(",")
+    fields[1] = "nan"  # return_mean
+    (run_dir / "evaluations.csv").write_text("\n".join([*rows[:-1], ",".join(fields)]) + "\n")
+    message = refusal(evaluate.main, evaluate.Args(str(run_dir), check=True))
+    assert message.startswith("evaluate.py: error: --check: model.pt scores a non-finite return (nan) on the seeds "
+                              "of step 300")
