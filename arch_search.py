@@ -428,18 +428,17 @@ def grid(args: Args) -> list:
 
 @ru.one_line_errors
 def main(args: Args) -> str:
-    try:
-        env_kwargs = json.loads(args.env_kwargs)
-    except json.JSONDecodeError as e:
-        ru.fail(f"--env-kwargs is not valid JSON ({e.msg}): {args.env_kwargs!r}")
-    if not isinstance(env_kwargs, dict):
-        ru.fail(f"--env-kwargs must be a JSON object, not {args.env_kwargs!r}")
+    env_kwargs = ru.parse_env_kwargs(args.env_kwargs)
+    ru.check_numbers({"learning_rate": args.learning_rate, "seed": args.seed})
     for name in ("train_transitions", "test_transitions", "updates", "batch_size", "seeds", "workers", "threads",
                  "ofe_units"):
         if getattr(args, name) < 1:
             ru.fail(f"--{name.replace('_', '-')} must be positive, not {getattr(args, name)}")
     if any(n < 1 for n in args.layers or ()):
         ru.fail(f"--layers must be positive, not {min(args.layers)}")
+    if args.batch_size < 2 and not args.no_bn:
+        ru.fail(f"--batch-size must be at least 2, not {args.batch_size}: BatchNorm needs two samples a minibatch "
+                "(or pass --no-bn)")
     if args.batch_size > args.train_transitions:
         ru.fail(f"--batch-size ({args.batch_size}) must not exceed --train-transitions ({args.train_transitions}): "
                 "each minibatch would repeat the few transitions there are")
@@ -464,7 +463,10 @@ def main(args: Args) -> str:
                 earlier = json.load(f)
         except (OSError, json.JSONDecodeError):
             earlier = None
-        if earlier != settings and not args.overwrite:
+        # a search of other settings that scored nothing (a start that failed) loses nothing: it is replaced
+        scored = read_scores(scores_path) or any(os.path.exists(os.path.join(out, n)) for n in ("ranking.csv",
+                                                                                             "best.json"))
+        if earlier != settings and not args.overwrite and scored:
             ru.fail(f"{out} holds a search with other settings ({config_path}); choose another --output-dir or pass "
                  "--overwrite to discard its scores")
         if earlier != settings:

@@ -132,6 +132,10 @@ def test_a_search_refuses_a_directory_made_with_any_setting_that_changes_a_score
                      updates=10, output_dir=str(tmp_path / "out"), cache_dir=str(tmp_path / "cache"))
     with pytest.raises(Collecting):
         arch.main(base)  # writes search.json
+    # one architecture scored (a search that wrote nothing else is a start that failed: it does not block)
+    arch.ru.append_csv_row(str(tmp_path / "out" / "scores.csv"), arch.FIELDS,
+                           {"block": "mlp", "layers": 2, "activation": "tanh", "seed": 1, "test_loss": 0.1,
+                            "train_loss": 0.1, "parameters": 1, "seconds": 1.0})
     assert set(OTHER_VALUE) == {f.name for f in dataclasses.fields(arch.Args)} - {"output_dir", "overwrite"}
     for name, value in OTHER_VALUE.items():
         other = dataclasses.replace(base, **{name: value})
@@ -173,7 +177,20 @@ def test_a_corrupt_cache_or_a_cut_scores_row_is_redone_and_ranked(tmp_path, sear
 @pytest.mark.parametrize("flags,expected", [(["--env-id", "CartPole-v1"], "Box"), (["--updates", "0"], "positive"),
                                             (["--blocks", "resnet", "--layers", "3"], "grid is empty"),
                                             (["--layers", "0"], "--layers must be positive, not 0"),
-                                            (["--batch-size", "1501"], "must not exceed --train-transitions (1500)")])
+                                            (["--batch-size", "1501"], "must not exceed --train-transitions (1500)"),
+                                            # issue 41: a traceback each, before (torch's "Invalid learning rate",
+                                            # BatchNorm's "Expected more than 1 value per channel", a glfw abort)
+                                            (["--learning-rate", "-1"],
+                                             "--learning-rate must be positive and finite, not -1.0"),
+                                            (["--learning-rate", "nan"],
+                                             "--learning-rate must be positive and finite, not nan"),
+                                            (["--batch-size", "1"],
+                                             "--batch-size must be at least 2, not 1: BatchNorm"),
+                                            (["--seed", "4294967296"], "--seed must lie in [0, 2**32 - 1]"),
+                                            (["--env-kwargs", '{"render_mode": "human"}'],
+                                             "--env-kwargs may not set render_mode ('human')"),
+                                            (["--env-kwargs", '{"ctrl_cost_weight": "abc"}'],
+                                             "bad --env-kwargs for Hopper-v4: its first step fails (TypeError")])
 def test_bad_input(tmp_path, flags, expected):
     # in-process: the command line's path to main() is tests/test_errors.py's (negative --threads)
     args = tyro.cli(arch.Args, args=[*TINY, "--cache-dir", str(tmp_path / "cache"), "--output-dir",
@@ -221,3 +238,23 @@ def test_the_training_set_is_the_first_transitions_collected_in_order():
     obs, next_obs = data["train_obs"], data["train_next_obs"]
     assert (obs[1:] == next_obs[:-1]).all()
     assert (data["test_obs"][0] == next_obs[-1]).all()  # the test set comes after, from the same episode
+
+
+def test_a_search_that_scored_nothing_does_not_block_the_corrected_command(tmp_path, monkeypatch):
+    """A start that failed (before, a refusal or a crash after search.json was written) leaves a search.json of
+    other settings and no score: the corrected command takes the same --output-dir without --overwrite."""
+    class Collecting(Exception):  # the settings passed: the search would collect its transitions now
+        pass
+
+    def stop(*_):
+        raise Collecting
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "search.json").write_text('{"env_id": "Hopper-v4", "learning_rate": -1.0}')
+    monkeypatch.setattr(arch, "load_or_collect", stop)
+    args = tyro.cli(arch.Args, args=[*TINY, "--cache-dir", str(tmp_path / "cache"), "--output-dir", str(out)],
+                    config=(tyro.conf.FlagCreatePairsOff,))
+    with pytest.raises(Collecting):
+        arch.main(args)
+    assert read_json(out / "search.json")["learning_rate"] == args.learning_rate
