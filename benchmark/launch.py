@@ -95,7 +95,13 @@ def run_ray(runs: list, address: str | None, progress) -> dict:
         import ray
     except ImportError:
         raise SystemExit("run.py: error: --launcher ray needs Ray: pip install -e '.[ray]'") from None
-    ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    except ConnectionError as e:  # --ray-address auto (or a node's address) with no cluster there
+        raise SystemExit(f"run.py: error: --ray-address {address}: no Ray cluster to connect to "
+                         f"({' '.join(str(e).split())[:160]}); start one with `ray start --head` on this machine (and "
+                         "`ray start --address <head>:6379` on each other node), or leave out --ray-address to run "
+                         "on a Ray instance of this machine alone") from None
 
     @ray.remote(num_cpus=1)
     def execute(command, run_dir):

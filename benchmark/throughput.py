@@ -182,6 +182,12 @@ def main(args: Args) -> int:
         args.scaling = False
     if args.threads < 1:  # each run's OMP_NUM_THREADS and --threads: a count, not a default
         raise SystemExit(f"throughput.py: error: --threads must be positive, not {args.threads}")
+    # The off-policy scripts' random phase is --steps long, and their pre-training draws minibatches of 256 (--quick:
+    # 64) from it: a shorter one is refused by the child after the first start
+    if not args.quick and args.steps < 256 and (args.scaling or set(args.scripts) - {"ppo_ofe.py"}):
+        raise SystemExit(f"throughput.py: error: --steps must be at least 256, not {args.steps}: the timed scripts' "
+                         "random phase of --steps transitions must hold a pre-training minibatch of 256 (--quick "
+                         "times 64 steps with minibatches of 64)")
     if args.cleanrl_dir and not os.path.exists(os.path.join(args.cleanrl_dir, "cleanrl", "sac_continuous_action.py")):
         raise SystemExit(f"throughput.py: error: no cleanrl/sac_continuous_action.py in {args.cleanrl_dir}")
     configs = scaling_configs(args) if args.scaling else main_configs(args)

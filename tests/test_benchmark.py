@@ -541,3 +541,32 @@ def test_a_budget_within_the_random_phase_is_refused_with_the_flags_that_fix_it(
     assert "up to 10000 steps" in ofe.stderr
     assert all(load_script(s).Args().learning_starts == suites.LEARNING_STARTS
                for s in ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"))
+
+
+@pytest.mark.parametrize("flags", [dict(scaling=True, steps=20), dict(steps=100)])
+def test_throughput_refuses_a_random_phase_too_short_to_pre_train_before_any_run(flags, tmp_path, monkeypatch):
+    """Before issue 41, --scaling --steps 20 started a child that refused --learning-starts 20: a traceback."""
+    import throughput
+
+    monkeypatch.setattr(throughput, "run_child", lambda *a: pytest.fail("a run was started"))
+    with pytest.raises(SystemExit) as exit_info:
+        throughput.main(throughput.Args(output=str(tmp_path / "out"), **flags))
+    assert str(exit_info.value).startswith(f"throughput.py: error: --steps must be at least 256, not {flags['steps']}")
+    assert not (tmp_path / "out").exists()
+
+
+def test_ray_address_auto_without_a_cluster_says_how_to_start_one(monkeypatch):
+    """The README's `--launcher ray --ray-address auto` where no cluster runs: Ray's ConnectionError, before."""
+    import launch
+    import ray
+
+    def no_cluster(**kwargs):
+        raise ConnectionError("Could not find any running Ray instance. Please specify the one to connect to by "
+                              "setting `--address` flag or `RAY_ADDRESS` environment variable.")
+
+    monkeypatch.setattr(ray, "init", no_cluster)  # what ray.init(address="auto") raises here (2.61), at once
+    with pytest.raises(SystemExit) as exit_info:
+        launch.run_ray([], "auto", lambda *a: None)
+    message = str(exit_info.value)
+    assert message.startswith("run.py: error: --ray-address auto: no Ray cluster to connect to (Could not find any "
+                              "running Ray instance.") and "ray start --head" in message and "\n" not in message
