@@ -140,9 +140,8 @@ def main(args: Args) -> dict:
             existing = os.path.dirname(existing)
         if not os.path.isdir(existing):
             ru.fail(f"cannot write videos to {video_dir}: {existing} is a file (see --video-dir)")
-        try:  # a folder that cannot be written fails here, not after every episode was filmed
-            os.makedirs(video_dir, exist_ok=True)
-            probe = os.path.join(video_dir, f".write-test{os.getpid()}")
+        try:  # a folder that cannot be written fails here, not after every episode was filmed (nothing is made)
+            probe = os.path.join(existing, f".write-test{os.getpid()}")  # where write_video makes its folders
             with open(probe, "w"):
                 pass
             os.remove(probe)
