@@ -257,7 +257,8 @@ def test_non_finite_weights_or_losses_keep_the_last_good_checkpoint_and_say_so(t
     with torch.no_grad():
         bad.weight[0, 0] = float("nan")
     path = tmp_path / "run" / "checkpoint.pt"
-    with pytest.raises(SystemExit, match="^non-finite actor weights at step 100; no checkpoint was written$"):
+    with pytest.raises(SystemExit,
+                       match=r"^non-finite actor weights \(weight\) at step 100; no checkpoint was written$"):
         run.save_checkpoint(100, {"actor": bad}, {})
     with pytest.raises(SystemExit, match="^non-finite qf_loss here; no checkpoint was written$"):
         run.log(100, {"qf_loss": float("inf"), "actor_loss": 1.0}, "here")
@@ -265,7 +266,7 @@ def test_non_finite_weights_or_losses_keep_the_last_good_checkpoint_and_say_so(t
     run.save_checkpoint(100, {"actor": good}, {})
     saved = path.read_bytes()
     kept = re.escape(f"the last good checkpoint is kept in {path}")
-    with pytest.raises(SystemExit, match=f"^non-finite qf weights at step 200; {kept}$"):
+    with pytest.raises(SystemExit, match=rf"^non-finite qf weights \(weight\) at step 200; {kept}$"):
         run.save_checkpoint(200, {"actor": good, "qf": bad}, {})
     with pytest.raises(SystemExit, match=f"^non-finite qf_loss here; {kept}$"):
         run.log(200, {"qf_loss": float("nan")}, "here")
