@@ -47,13 +47,29 @@ def one_torch_thread():
     torch.set_num_threads(1)
 
 
+def collected_whole(config, path):
+    """Whether this session collects the test file at `path` whole: an argument names it, or a folder above it,
+    without a node id (`file::test`). A node-id selection leaves the file's other tests out on purpose."""
+    path = os.path.abspath(path)
+    for arg in config.args:
+        if "::" in arg:
+            continue
+        for base in (str(config.invocation_params.dir), str(config.rootpath)):  # xdist may pass them rootdir-relative
+            named = os.path.abspath(os.path.join(base, arg))
+            if path == named or path.startswith(named.rstrip(os.sep) + os.sep):
+                return True
+    return False
+
+
 @pytest.hookimpl(tryfirst=True)  # before -m and -k deselect: whatever this session selects
 def pytest_collection_modifyitems(config, items):
-    """Refuse a suite whose fast loop would leave a script out: its test renamed, gone, or marked slow."""
+    """Refuse a suite whose fast loop would leave a script out: its test renamed, gone, or marked slow. Checked in
+    each file this session collects whole; a node-id selection (`pytest tests/test_smoke.py::test_smoke[...]`, one
+    test a developer runs) is what it asks for."""
     collected = {item.nodeid: item for item in items}
-    files = {nodeid.split("::")[0] for nodeid in collected}
+    whole = {item.nodeid.split("::")[0] for item in items if collected_whole(config, item.path)}
     for script, nodeid in FAST_LOOP_RUNS.items():
-        if nodeid.split("::")[0] in files and (nodeid not in collected or collected[nodeid].get_closest_marker("slow")):
+        if nodeid.split("::")[0] in whole and (nodeid not in collected or collected[nodeid].get_closest_marker("slow")):
             raise pytest.UsageError(f"{nodeid} is gone or marked slow: -m 'not slow' would run no {script}")
 
 
