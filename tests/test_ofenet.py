@@ -24,9 +24,14 @@ def test_ant_parameter_counts_match_paper_appendix():
     assert ru.same_params_widths(111, 8, 51_840, net.dim_z_o, (256, 256)) == (401, 401)
 
 
-@pytest.mark.parametrize("block,layers", [("densenet", 2), ("densenet", 8), ("mlp", 1), ("mlp", 4), ("resnet", 2),
-                                          ("resnet", 8)])
-@pytest.mark.parametrize("activation", sorted(s.ACTIVATIONS))
+# Each block at two depths, each activation at least once (an activation changes no size: a grid of both would
+# run the same check 30 times)
+BLOCKS = [("densenet", 2), ("densenet", 8), ("mlp", 1), ("mlp", 4), ("resnet", 2), ("resnet", 8)]
+ACTIVATIONS = sorted(s.ACTIVATIONS)
+
+
+@pytest.mark.parametrize("block,layers,activation", [(*BLOCKS[i % len(BLOCKS)], ACTIVATIONS[i % len(ACTIVATIONS)])
+                                                     for i in range(max(len(BLOCKS), len(ACTIVATIONS)))])
 def test_every_block_gives_the_same_sizes(block, layers, activation):
     net = s.OFENet(17, 6, num_layers=layers, block=block, activation=activation)
     assert (net.dim_z_o, net.dim_z_oa) == (257, 503)
@@ -35,6 +40,7 @@ def test_every_block_gives_the_same_sizes(block, layers, activation):
     loss.backward()
     assert torch.isfinite(loss)
     assert net.encode_obs_action(torch.randn(4, 17), torch.randn(4, 6)).shape == (4, 503)
+
 
 
 def test_densenet_output_contains_its_input():
