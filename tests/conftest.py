@@ -1,13 +1,17 @@
 """Helpers shared by the tests: run a script as a person would, read what it wrote."""
 
 import csv
+import fcntl
+import hashlib
 import importlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -29,6 +33,12 @@ TINY_ARGS = {
     "ml_sac.py": [a.replace("--ofe-", "--ml-") for a in COMMON] + ["--batch-size", "64", "--log-frequency", "50"],
 }
 TINY = TINY_ARGS["sac_ofe.py"]
+
+
+def tiny_run(script, env_id="Hopper-v4", *flags):
+    """A tiny run's command line as the `shared` fixture takes it: test_smoke.py's, which test_evaluate.py,
+    test_ppo.py, test_benchmark.py, test_tracking.py and test_reliability.py read too (trained once a session)."""
+    return (script, "--env-id", env_id, *TINY_ARGS[script], *flags)
 
 # The fast loop (-m "not slow", pyproject.toml's marker) still runs every script once, at a tiny budget: in these.
 FAST_LOOP_RUNS = {
@@ -111,6 +121,59 @@ def run_script(script, *args, timeout=300, check=True):
     if check and proc.returncode != 0:
         raise AssertionError(f"{script} {' '.join(map(str, args))} exited {proc.returncode}:\n{proc.stderr[-3000:]}")
     return proc
+
+
+class Shared:
+    """What several tests read, made once a session: a tiny run (`run`) or any folder (`folder`), kept under a name
+    (its script and flags, the output directory left out) in a cache folder that pytest-xdist's workers share, made
+    by the first to ask under a file lock, and handed to each asker as a copy of its own (a test that writes into its
+    run, evaluate.json or a resume, changes no other test's)."""
+
+    def __init__(self, tmp_path_factory):
+        self.tmp_path_factory = tmp_path_factory
+        base = tmp_path_factory.getbasetemp()
+        # each worker's basetemp is popen-gw<n> in the session's folder; without xdist, basetemp is that folder
+        self.cache = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "shared"
+        self.cache.mkdir(exist_ok=True)
+
+    def folder(self, name, make):
+        """A copy of the folder that make(path) fills, made once a session for this name (a list of strings)."""
+        key = hashlib.sha256(json.dumps(name).encode()).hexdigest()[:16]
+        done = self.cache / key / "done.json"
+        with open(self.cache / f"{key}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # another worker making it: wait for it
+            if not done.exists():
+                shutil.rmtree(self.cache / key, ignore_errors=True)  # a maker that failed half-way
+                (self.cache / key).mkdir()
+                try:
+                    result = make(self.cache / key / "run")
+                except Exception as e:  # a failure or a time-out: every asker fails the same way, tried once
+                    result = {"failed": str(e) if isinstance(e, AssertionError) else f"{type(e).__name__}: {e}"}
+                done.write_text(json.dumps({"name": name, **(result or {})}))
+        result = json.loads(done.read_text())
+        if "failed" in result:
+            raise AssertionError(result["failed"])
+        copy = self.tmp_path_factory.mktemp("shared") / "run"
+        if (self.cache / key / "run").exists():
+            shutil.copytree(self.cache / key / "run", copy, symlinks=True)
+        return copy, result
+
+    def run(self, script, *args):
+        """(a copy of the output directory, the finished process's returncode, stdout and stderr) of
+        `run_script(script, *args, "--output-dir", <its folder>)`, trained once a session."""
+        args = list(map(str, args))
+
+        def make(out):
+            proc = run_script(script, *args, "--output-dir", out)
+            return {"returncode": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr}
+
+        copy, result = self.folder([script, *args], make)
+        return copy, SimpleNamespace(**{k: result[k] for k in ("returncode", "stdout", "stderr")})
+
+
+@pytest.fixture(scope="session")
+def shared(tmp_path_factory):
+    return Shared(tmp_path_factory)
 
 
 def read_csv(path):

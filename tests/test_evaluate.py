@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, tiny_run
 
 import run_utils as ru
 
@@ -26,29 +26,35 @@ VARIANTS = [(s, ()) for s in SCRIPTS] + [("sac_ofe.py", ("--no-ofe",)), ("ppo_of
                                          ("ppo_ofe.py", ("--ofe-standardize",))]
 
 
-class Runs(dict):
-    """A tiny run per variant, made when a test first asks for it (the fast loop asks for few); "ant": Ant-v4 with
-    its 111-d observation for SAC, whose env kwargs must come back."""
+def variant_run(variant):
+    """A variant's tiny run (its command as tests/test_smoke.py's, which trains it once a session: ml_sac.py's is
+    tests/test_ml_sac.py's fast ML-SAC (1/3) run on Walker2d); "ant": Ant-v4 with its 111-d observation for SAC,
+    whose env kwargs must come back."""
+    if variant == "ant":
+        return ("sac_ofe.py", *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4", "--env-kwargs",
+                '{"use_contact_forces": true}', "--total-timesteps", "200")
+    script, flags = variant
+    if script == "ml_sac.py":
+        return tiny_run(script, "Walker2d-v4", *flags, "--ml-size", "third")
+    return tiny_run(script, "Hopper-v4", *flags)
 
-    def __init__(self, tmp_path_factory):
+
+class Runs(dict):
+    """A copy of each variant's tiny run for this module, made when a test first asks for it (the fast loop asks for
+    few)."""
+
+    def __init__(self, shared):
         super().__init__()
-        self.tmp_path_factory = tmp_path_factory
+        self.shared = shared
 
     def __missing__(self, variant):
-        run_dir = self.tmp_path_factory.mktemp("runs") / "run"
-        if variant == "ant":
-            run_script("sac_ofe.py", "--output-dir", run_dir, *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4",
-                       "--env-kwargs", '{"use_contact_forces": true}', "--total-timesteps", "200")
-        else:
-            script, flags = variant
-            run_script(script, "--output-dir", run_dir, *TINY_ARGS[script], *flags)
-        self[variant] = run_dir
-        return run_dir
+        self[variant] = self.shared.run(*variant_run(variant))[0]
+        return self[variant]
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    return Runs(tmp_path_factory)
+def runs(shared):
+    return Runs(shared)
 
 
 FAST = [("sac_ofe.py", ())]  # what -m "not slow" checks: an off-policy run (PPO's in the whole suite)
@@ -241,13 +247,13 @@ def test_a_training_run_without_video_says_so_and_trains_on(tmp_path, monkeypatc
 
 
 @pytest.mark.slow
-def test_a_killed_run_is_scored_from_its_last_checkpoint_and_says_so(tmp_path):
-    killed, finished = tmp_path / "killed", tmp_path / "finished"
-    flags = [*TINY_ARGS["ppo_ofe.py"], "--checkpoint-frequency", "100"]
-    run_script("ppo_ofe.py", "--output-dir", killed, *flags)
+def test_a_killed_run_is_scored_from_its_last_checkpoint_and_says_so(shared, tmp_path):
+    finished = tmp_path / "finished"
+    command = tiny_run("ppo_ofe.py", "Hopper-v4", "--checkpoint-frequency", "100")  # test_benchmark.py's run too
+    killed, _ = shared.run(*command)
     os.remove(killed / "model.pt")  # what a run killed after its checkpoint at step 200 leaves
     # the same run, ended at that checkpoint: its model.pt holds the checkpoint's networks
-    run_script("ppo_ofe.py", "--output-dir", finished, *flags, "--total-timesteps", "200")
+    run_script(*command, "--output-dir", finished, "--total-timesteps", "200")
     proc = run_script("evaluate.py", killed, "--episodes", "2")
     assert f"{killed}: no model.pt (the run did not finish): evaluating its last checkpoint, step 200 of 300" in \
         proc.stdout.splitlines()

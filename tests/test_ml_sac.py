@@ -5,7 +5,7 @@ import copy
 import pytest
 import torch
 import tyro
-from conftest import TINY_ARGS, read_csv, read_json, run_script, tensorboard_tags
+from conftest import TINY_ARGS, read_csv, read_json, tensorboard_tags, tiny_run
 
 import ml_sac as ml
 
@@ -63,9 +63,8 @@ SMOKE = [pytest.param(env_id, flags, id=f"{env_id}-{flags[-1].lstrip('-')}", mar
 
 
 @pytest.mark.parametrize("env_id,flags", SMOKE)
-def test_smoke(tmp_path, env_id, flags):
-    out = tmp_path / "run"
-    run_script("ml_sac.py", "--env-id", env_id, "--output-dir", out, *TINY, *flags)
+def test_smoke(shared, env_id, flags):
+    out, _ = shared.run(*tiny_run("ml_sac.py", env_id, *flags))  # the first: tests/test_evaluate.py's ML-SAC run too
     config = read_json(out / "config.json")
     expected = {"third": 5, "ofe-like": 257}.get(flags[-1], 5)
     assert (config["dim_z_o"], config["dim_z_oa"]) == (expected, expected + 6)

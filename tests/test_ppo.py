@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import TINY_ARGS, load_script, replay_last_evaluation, run_script
+from conftest import load_script, replay_last_evaluation, tiny_run
 
 import run_utils as ru
 
@@ -46,10 +46,9 @@ def test_ppo_ofenet_has_no_action_branch():
     assert agent.actor.mean[0].in_features == 251 and agent.critic[0].in_features == 251
 
 
-@pytest.mark.slow
-def test_normalizer_round_trips_through_model_pt(tmp_path):
-    out = tmp_path / "run"
-    run_script("ppo_ofe.py", "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS["ppo_ofe.py"])
+# in the fast loop: it reads the run the fast loop trains for tests/test_smoke.py
+def test_normalizer_round_trips_through_model_pt(shared):
+    out, _ = shared.run(*tiny_run("ppo_ofe.py"))  # tests/test_smoke.py's PPO (OFE) run
     model = torch.load(out / "model.pt", weights_only=True)
     # two rollouts of 100: as in the authors' release, the random phase's observations are not counted
     assert model["normalizer"]["count"] == 200

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from conftest import TINY_ARGS, load_script, read_csv, read_json, replay_last_evaluation, run_script, tensorboard_tags
+from conftest import load_script, read_csv, read_json, replay_last_evaluation, tensorboard_tags, tiny_run
 
 import run_utils as ru
 
@@ -30,9 +30,8 @@ CASES = [case if case[1:] == ("Hopper-v4", "ofe") else pytest.param(*case, marks
 
 
 @pytest.mark.parametrize("script,env_id,name", CASES)
-def test_smoke(tmp_path, script, env_id, name):
-    out = tmp_path / "run"
-    proc = run_script(script, "--env-id", env_id, "--output-dir", out, *TINY_ARGS[script], *FLAGS[name])
+def test_smoke(shared, script, env_id, name):
+    out, proc = shared.run(*tiny_run(script, env_id, *FLAGS[name]))
     assert "step 300/300" in proc.stdout
 
     config = read_json(out / "config.json")

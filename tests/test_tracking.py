@@ -6,7 +6,7 @@ import re
 
 import pytest
 import wandb  # noqa: F401  (--track needs the [track] extra, which [dev] installs: missing, it fails rather than skips)
-from conftest import TINY_ARGS, run_script
+from conftest import TINY_ARGS, run_script, tiny_run
 
 import run_utils as ru
 
@@ -65,9 +65,8 @@ def test_a_writer_that_fails_leaves_no_temporary_file(tmp_path):
 
 
 @pytest.mark.slow
-def test_overwrite_with_a_wandb_that_fails_to_start_keeps_the_old_results(tmp_path, monkeypatch):
-    run_dir = tmp_path / "run"
-    run_script(SCRIPT, "--output-dir", run_dir, *TINY_ARGS[SCRIPT])
+def test_overwrite_with_a_wandb_that_fails_to_start_keeps_the_old_results(shared, monkeypatch):
+    run_dir, _ = shared.run(*tiny_run(SCRIPT))  # a copy of tests/test_smoke.py's run: the old results
     (run_dir / "wandb_id.txt").write_text("0123abcd")  # an old tracked run's id
     before = {p.name: p.read_bytes() for p in run_dir.iterdir() if p.is_file()}
     monkeypatch.setenv("WANDB_MODE", "no-such-mode")
