@@ -9,7 +9,7 @@ from unittest import mock
 
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, signal_at, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, signal_at, tensorboard_tags, tiny_run
 
 import run_utils as ru
 
@@ -52,12 +52,25 @@ def results(run_dir):
 
 @pytest.mark.slow
 @scripts
-def test_same_seed_gives_the_same_evaluations(tmp_path, script):
-    a, b = tmp_path / "a", tmp_path / "b"
-    for out in (a, b):
-        run_script(script, *RUNS[script], "--checkpoint-frequency", "0", "--output-dir", out)
+def test_same_seed_gives_the_same_evaluations(tmp_path, shared, script):
+    """Two runs of a seed, one of them writing checkpoints every 300 steps (the resume tests' reference run, which
+    a checkpoint must not change either)."""
+    a, b = tmp_path / "a", reference(shared, script)
+    run_script(script, *RUNS[script], "--checkpoint-frequency", "0", "--output-dir", a)
     assert results(a) == results(b)
     assert len(results(a)) == 4 and results(a)[-1][4] != ""  # aux_loss is part of what must match
+
+
+def reference(shared, script):
+    """A copy of the script's run of RUNS, checkpoints every 300 steps, never interrupted: trained once a session."""
+    return shared.run(script, *RUNS[script], "--checkpoint-frequency", "300")[0]
+
+
+def killed(shared, script):
+    """A copy of that run killed past its first checkpoint (kill_past_the_first_checkpoint): made once a session."""
+    make = lambda out: kill_past_the_first_checkpoint(script, out, "--checkpoint-frequency", "300")
+    return shared.folder(["killed past the first checkpoint", script, *RUNS[script], "--checkpoint-frequency", "300"],
+                         make)[0]
 
 
 def checkpoint_step(run_dir):
@@ -90,19 +103,17 @@ def everything_logged(run_dir):
 
 @pytest.mark.slow
 @scripts
-def test_resume_after_sigkill_continues_exactly(tmp_path, script):
-    reference, killed = tmp_path / "reference", tmp_path / "killed"
-    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", reference)
-    kill_past_the_first_checkpoint(script, killed, "--checkpoint-frequency", "300")
-    step = checkpoint_step(killed)
+def test_resume_after_sigkill_continues_exactly(shared, script):
+    out = killed(shared, script)
+    step = checkpoint_step(out)
     # what the resume must drop: an evaluation row and TensorBoard scalars past the checkpoint
-    assert [r["global_step"] for r in read_csv(killed / "evaluations.csv")] == ["200", "400"]
-    assert any(s > step for s, _ in tensorboard_tags(str(killed))["charts/step_score"])
-    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", killed, "--resume")
+    assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400"]
+    assert any(s > step for s, _ in tensorboard_tags(str(out))["charts/step_score"])
+    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
 
-    rows, tags, weights = everything_logged(killed)
+    rows, tags, weights = everything_logged(out)
     assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800]  # every evaluation exactly once, in order
-    expected_rows, expected_tags, expected_weights = everything_logged(reference)
+    expected_rows, expected_tags, expected_weights = everything_logged(reference(shared, script))
     assert rows == expected_rows and tags.keys() == expected_tags.keys()  # and the same as a run never interrupted
     for tag, values in expected_tags.items():
         assert tags[tag] == values, tag
@@ -167,9 +178,8 @@ def test_a_resume_refuses_every_setting_but_those_that_leave_the_learning_alone(
 
 @pytest.mark.slow
 @scripts
-def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
-    out, reference = tmp_path / "run", tmp_path / "reference"
-    kill_past_the_first_checkpoint(script, out, "--checkpoint-frequency", "300")
+def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, shared, script):
+    out, longer = killed(shared, script), tmp_path / "reference"
     files = {name: (out / name).read_bytes() for name in ("checkpoint.pt", "evaluations.csv")}
     resume = [*RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume"]
     proc = run_script(script, *resume, "--seed", "2", check=False)
@@ -178,8 +188,8 @@ def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, script):
     run_script(script, *resume, "--total-timesteps", "1000")
     # the same as a run of 1,000 steps from the start
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--total-timesteps", "1000",
-               "--output-dir", reference)
-    (rows, tags, weights), (expected_rows, expected_tags, expected_weights) = map(everything_logged, (out, reference))
+               "--output-dir", longer)
+    (rows, tags, weights), (expected_rows, expected_tags, expected_weights) = map(everything_logged, (out, longer))
     assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800, 1000]
     assert rows == expected_rows and tags == expected_tags and weights.keys() == expected_weights.keys()
     assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
@@ -320,9 +330,9 @@ def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatc
     assert (out / "wandb_id.txt").read_text() == ids[0]
 
 
-@pytest.mark.slow
-def test_eta_waits_for_the_learning_phase(tmp_path):
-    proc = run_script("sac_ofe.py", *TINY_ARGS_SAC, "--output-dir", tmp_path / "run")
+# in the fast loop: it reads the run the fast loop trains for tests/test_smoke.py
+def test_eta_waits_for_the_learning_phase(shared):
+    _, proc = shared.run(*tiny_run("sac_ofe.py"))  # tests/test_smoke.py's run
     lines = [line for line in proc.stdout.splitlines() if line.startswith("step ")]
     assert "ETA once learning has run for a while" in lines[0]  # the interval to step 150 began in the random phase
     assert "ETA 00:" in lines[-1]
