@@ -9,13 +9,24 @@ import signal
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import gymnasium as gym
 import pandas as pd
 import pytest
 import torch
 import tyro
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, signal_at, tensorboard_tags
+from conftest import (
+    ROOT,
+    TINY_ARGS,
+    load_script,
+    read_csv,
+    read_json,
+    run_script,
+    signal_at,
+    tensorboard_tags,
+    tiny_run,
+)
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
@@ -30,6 +41,23 @@ def harness(*args, check=True, timeout=900):
     if check and proc.returncode != 0:
         raise AssertionError(f"run.py exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
     return proc
+
+
+def run_py(capfd, *args, check=True):
+    """benchmark/run.py's main on these flags in this process, as harness() gives back its process: for the plan
+    (a dry run, or a refusal before any run starts), which needs no process of its own (test_a_plan_piped_into_head
+    and test_a_results_dir_that_cannot_be_made run it as a person does)."""
+    capfd.readouterr()
+    try:
+        code = harness_module.main(harness_module.parse(list(map(str, args))))
+    except SystemExit as e:
+        code = e.code
+    out, err = capfd.readouterr()
+    if isinstance(code, str):  # as Python prints a SystemExit's message, and exits 1
+        err, code = err + code + "\n", 1
+    if check and code:
+        raise AssertionError(f"run.py exited {code}:\n{out[-2000:]}\n{err[-3000:]}")
+    return SimpleNamespace(returncode=code or 0, stdout=out, stderr=err)
 
 
 def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=False):
@@ -190,24 +218,24 @@ def test_the_eta_counts_the_runs_under_way_and_the_pace_of_the_finished_ones():
     assert harness_module.hms(30 * 3600 + 61) == "30:01:01"  # past a day, as it is
 
 
-def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path):
+def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path, capfd):
     steps = 1_000_000  # hours enough to read in the plan's one decimal
     flags = ["--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1", "--total-timesteps",
              str(steps), "--results-dir", str(tmp_path), "--dry-run"]
-    whole = float(re.search(r"about ([0-9.]+) CPU-hours", harness(*flags).stdout)[1])
+    whole = float(re.search(r"about ([0-9.]+) CPU-hours", run_py(capfd, *flags).stdout)[1])
     run_dir = tmp_path / "Hopper-v4" / "sac" / "seed1"
     run_dir.mkdir(parents=True)
     (run_dir / "checkpoint.pt").write_bytes(b"")
     (run_dir / "evaluations.csv").write_text(f"global_step,return_mean\n{steps // 2},1.0\n")
-    out = harness(*flags).stdout
+    out = run_py(capfd, *flags).stdout
     assert "# Hopper-v4/sac/seed1: resumable" in out
     assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole / 2, abs=0.051)
 
 
-def test_the_plan_gives_a_lone_run_its_whole_time_on_any_number_of_workers(tmp_path):
+def test_the_plan_gives_a_lone_run_its_whole_time_on_any_number_of_workers(tmp_path, capfd):
     # one run of about 3 CPU-hours on 4 workers takes about 3 h, not 3/4 h: a run is not split over workers
-    out = harness("--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1", "--total-timesteps",
-                  1_000_000, "--results-dir", tmp_path, "--workers", 4, "--dry-run").stdout
+    out = run_py(capfd, "--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1",
+                 "--total-timesteps", 1_000_000, "--results-dir", tmp_path, "--workers", 4, "--dry-run").stdout
     plan = re.search(r"suite short: 1 run, 0 finished already, 1 to run \(about ([0-9.]+) CPU-hours, ([0-9.]+) h on "
                      r"4 workers", out)
     assert plan, out.splitlines()[0]
@@ -249,6 +277,8 @@ def test_a_plan_piped_into_head_ends_without_a_traceback():
     err = proc.stderr.read()
     proc.wait(timeout=120)
     assert "Traceback" not in err and "BrokenPipeError" not in err, err[-2000:]
+    # the plan builds HalfCheetah for its sizes: MuJoCo's note on its XML is not a new user's first line
+    assert "WARNING" not in err, err[:300]
 
 
 def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_another_machine(tmp_path):
@@ -288,11 +318,10 @@ def test_the_estimate_takes_the_suites_finished_runs_speed_on_this_cpu(tmp_path)
         "; 1 of them at the speed of the same task and method's finished runs on this CPU")
     assert harness_module.measured_note([run for run in runs if run["env_id"] == "Walker2d-v4"]) == ""
 
-def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path):
-    proc = harness("--suite", "paper", "--dry-run", "--results-dir", tmp_path)
+def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path, capfd):
+    proc = run_py(capfd, "--suite", "paper", "--dry-run", "--results-dir", tmp_path)
     assert "200 runs" in proc.stdout and "CPU-hours" in proc.stdout and "GiB with --keep-checkpoints" in proc.stdout
-    # the plan builds HalfCheetah for its sizes: MuJoCo's note on its XML is not a new user's first line
-    assert proc.stdout.startswith("suite paper:") and "WARNING" not in proc.stderr, proc.stderr[:300]
+    assert proc.stdout.startswith("suite paper:")  # MuJoCo quiet on stderr: test_a_plan_piped_into_head (a process)
     assert sum(line.startswith("# ") and line.endswith(": new") for line in proc.stdout.splitlines()) == 200
     lines = [line for line in proc.stdout.splitlines() if line.startswith(shlex.quote(sys.executable) + " ")]
     assert len(lines) == 200
@@ -312,24 +341,24 @@ def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(t
              if "--ml-size" not in c}
     assert names == {("sac_ofe.py", False): "sac_ofe", ("sac_ofe.py", True): "sac", ("td3_ofe.py", False): "td3_ofe",
                      ("td3_ofe.py", True): "td3", ("ppo_ofe.py", False): "ppo_ofe", ("ppo_ofe.py", True): "ppo"}
-    bad = harness("--suite", "paper", "--methods", "sac-oof", "--dry-run", check=False)
+    bad = run_py(capfd, "--suite", "paper", "--methods", "sac-oof", "--dry-run", check=False)
     assert bad.returncode != 0 and "unknown method 'sac-oof'" in bad.stderr and "Traceback" not in bad.stderr
     for flags in (("--suite", "papr"), ("--suite=papr",)):
-        bad = harness(*flags, "--dry-run", check=False)
+        bad = run_py(capfd, *flags, "--dry-run", check=False)
         assert bad.returncode != 0 and bad.stderr.splitlines() == [
             f"run.py: error: unknown suite 'papr'; the suites are: {', '.join(suites.SUITES)}"], bad.stderr
 
 
-def test_dry_run_forwards_the_flags_after_the_double_dash_and_estimates_the_disk(tmp_path):
+def test_dry_run_forwards_the_flags_after_the_double_dash_and_estimates_the_disk(tmp_path, capfd):
     base = ("--suite", "paper", "--envs", "Humanoid-v4", "--methods", "sac", "td3", "--seeds", 1, "--workers", 1,
             "--dry-run", "--results-dir", tmp_path)
     # SAC and TD3 on Humanoid (376-d observation, 17-d action), 1M transitions: each
     # 1e6 x (2 x 376 + 17 + 2) x 4 bytes + 64 MiB = 2.94 GiB; one worker holds one at a time
-    proc = harness(*base)
+    proc = run_py(capfd, *base)
     assert "at most 2.9 GiB of checkpoints at once" in proc.stdout
     assert "(5.9 GiB with --keep-checkpoints)" in proc.stdout
-    assert "at most 5.9 GiB of checkpoints, all kept" in harness(*base, "--keep-checkpoints").stdout
-    proc = harness(*base, "--", "--cuda", "--buffer-size", 100_000)
+    assert "at most 5.9 GiB of checkpoints, all kept" in run_py(capfd, *base, "--keep-checkpoints").stdout
+    proc = run_py(capfd, *base, "--", "--cuda", "--buffer-size", 100_000)
     commands = planned(proc.stdout)
     assert len(commands) == 2 and all(c[-6:-3] == ["--cuda", "--buffer-size", "100000"] for c in commands)
     assert "at most 0.3 GiB" in proc.stdout and "(0.7 GiB with" in proc.stdout  # 1e5 transitions: 0.29 + 0.06 GiB
@@ -347,10 +376,8 @@ def test_the_plans_checkpoint_sizes_are_the_scripts_own():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("script", ["sac_ofe.py", "ppo_ofe.py"])
-def test_a_real_checkpoint_is_its_replay_and_fits_the_estimate(tmp_path, script):
-    out = tmp_path / "run"
-    run_script(script, "--env-id", "Hopper-v4", "--output-dir", out, *TINY_ARGS[script], "--checkpoint-frequency",
-               "100")
+def test_a_real_checkpoint_is_its_replay_and_fits_the_estimate(shared, script):
+    out, _ = shared.run(*tiny_run(script, "Hopper-v4", "--checkpoint-frequency", "100"))  # PPO's: test_evaluate.py's
     state = torch.load(out / "checkpoint.pt", weights_only=False)
     replay = state["replay"]["data"]
     stored = replay.numel() * replay.element_size()
@@ -381,7 +408,7 @@ def test_the_documented_checkpoint_sizes_are_the_scripts_estimates():
                 assert f"{replay / {'MB': 1e6, 'GB': 1e9}[unit]:.{decimals}f}" == number, (script, env_id, replay)
 
 
-def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_resumes_with_its_name(tmp_path):
+def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_resumes_with_its_name(tmp_path, capfd):
     run = {"run_dir": str(tmp_path), "steps": 600}
     (tmp_path / "evaluations.csv").write_text("global_step,return_mean\n200,1.0\n400,2.0\n")
     (tmp_path / "checkpoint.pt").write_bytes(b"x")
@@ -400,14 +427,14 @@ def test_a_finished_run_stays_finished_without_its_checkpoint_and_an_old_run_res
     old.mkdir(parents=True)
     (old / "checkpoint.pt").write_bytes(b"x")
     (old / "config.json").write_text(json.dumps({"args": {"exp_name": "sac_ofe"}}))
-    proc = harness("--suite", "quick", "--envs", "Hopper-v4", "--seeds", 1, "--dry-run", "--results-dir",
+    proc = run_py(capfd, "--suite", "quick", "--envs", "Hopper-v4", "--seeds", 1, "--dry-run", "--results-dir",
                    tmp_path / "suite")
     commands = {c[c.index("--output-dir") + 1].split("/")[-2]: c for c in planned(proc.stdout)}
     assert commands["sac"][commands["sac"].index("--exp-name") + 1] == "sac_ofe" and commands["sac"][-1] == "--resume"
     assert commands["sac-ofe"][-1] == "--overwrite"
 
 
-def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path):
+def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path, capfd):
     import run_utils as ru
 
     run_dir = tmp_path / "suite" / "Hopper-v4" / "sac-ofe" / "seed1"
@@ -417,7 +444,7 @@ def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path):
     ru.hold_run_lock(str(run_dir))  # this test's process is the training that writes it
     try:
         assert harness_module.status(run) == "running"
-        proc = harness("--suite", "quick", "--envs", "Hopper-v4", "--seeds", 1, "--dry-run", "--results-dir",
+        proc = run_py(capfd, "--suite", "quick", "--envs", "Hopper-v4", "--seeds", 1, "--dry-run", "--results-dir",
                        tmp_path / "suite")
         assert "# Hopper-v4/sac-ofe/seed1: running" in proc.stdout
         assert "0 finished already, 1 running in another process (left to it), 1 to run" in proc.stdout
@@ -493,8 +520,8 @@ def test_cleanrls_learning_sps_comes_from_its_prints(tmp_path, quick):
     assert sps == pytest.approx(50, rel=0.01)
 
 
-@pytest.mark.slow
-def test_the_plan_refuses_what_cannot_run(tmp_path):
+# in the fast loop: in-process, it takes a second or two
+def test_the_plan_refuses_what_cannot_run(tmp_path, capfd):
     """Bad input to the harness: one line and a non-zero exit, before any run is planned or started."""
     (tmp_path / "a-file").write_text("")
     results = ("--results-dir", tmp_path / "results")
@@ -506,7 +533,7 @@ def test_the_plan_refuses_what_cannot_run(tmp_path):
              "unknown task 'Foo-v0' in --envs: Environment `Foo` doesn't exist."),
             (("--envs", "Hopper-v9", *results), "unknown task 'Hopper-v9' in --envs: Environment version `v9`")):
         for dry_run in (("--dry-run",), ()):  # the dry run first: without the refusal, the real run would start
-            proc = harness("--suite", "smoke", *args, *dry_run, check=False)
+            proc = run_py(capfd, "--suite", "smoke", *args, *dry_run, check=False)
             errors = [line for line in proc.stderr.splitlines() if "error:" in line]
             assert proc.returncode != 0 and "Traceback" not in proc.stderr and len(errors) == 1, (args, proc.stderr)
             assert errors[0].startswith("run.py: error: ") and message in errors[0], (args, errors)
@@ -522,22 +549,23 @@ def test_a_results_dir_that_cannot_be_made_is_one_line_before_any_run():
                       "directory"] and proc.stdout == ""
 
 
-@pytest.mark.slow
-def test_a_budget_within_the_random_phase_is_refused_with_the_flags_that_fix_it(tmp_path):
-    proc = harness("--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir", tmp_path, check=False)
+# in the fast loop: in-process, it takes a second or two
+def test_a_budget_within_the_random_phase_is_refused_with_the_flags_that_fix_it(tmp_path, capfd):
+    proc = run_py(capfd, "--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir", tmp_path,
+                  check=False)
     assert proc.returncode != 0 and proc.stdout == ""
     assert proc.stderr.strip().splitlines()[-1] == (
         "run.py: error: --total-timesteps 1500 is not above the random phase (--learning-starts) of 12 of the 12 "
         "runs, up to 5000 steps (e.g. HalfCheetah-v4/sac-ofe/seed1): pass a --total-timesteps above 5000, or give "
         "every run a shorter one after --, e.g. -- --learning-starts 300")
     # the fix it names plans runs that learn
-    commands = planned(harness("--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir", tmp_path,
-                               "--", "--learning-starts", 300).stdout)
+    commands = planned(run_py(capfd, "--suite", "quick", "--total-timesteps", 1500, "--dry-run", "--results-dir",
+                              tmp_path, "--", "--learning-starts", 300).stdout)
     assert len(commands) == 12 and all(c[-5:-3] == ["--learning-starts", "300"] for c in commands)
     # PPO without an OFENet has no random phase; with one, the scripts' default random phase counts
-    ppo = harness("--suite", "ppo", "--methods", "ppo", "--total-timesteps", 5000, "--dry-run", check=False)
+    ppo = run_py(capfd, "--suite", "ppo", "--methods", "ppo", "--total-timesteps", 5000, "--dry-run", check=False)
     assert ppo.returncode == 0
-    ofe = harness("--suite", "ppo", "--methods", "ppo-ofe", "--total-timesteps", 5000, "--dry-run", check=False)
+    ofe = run_py(capfd, "--suite", "ppo", "--methods", "ppo-ofe", "--total-timesteps", 5000, "--dry-run", check=False)
     assert "up to 10000 steps" in ofe.stderr
     assert all(load_script(s).Args().learning_starts == suites.LEARNING_STARTS
                for s in ("sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py"))
