@@ -22,9 +22,10 @@ SCRIPTS = {
     "td3_ofe.py": (("losses/qf_loss", "losses/actor_loss"), [400, 300]),
     "ppo_ofe.py": (("losses/policy_loss", "losses/value_loss", "losses/approx_kl"), [64, 64]),
 }
-# the v5 tasks with an OFENet (whose sizes follow the task; without one, the run is v4's raw run on other arrays)
+# a v5 task with an OFENet (whose sizes follow the task; without one, the run is v4's raw run on other arrays): Ant's,
+# with the contact forces the OFENet's target leaves out (Hopper-v5's target, all 11 entries, is test_ofenet.py's)
 CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS] + [
-    (script, env_id, "ofe") for script in SCRIPTS for env_id in ("Hopper-v5", "Ant-v5")]
+    (script, "Ant-v5", "ofe") for script in SCRIPTS]
 # the fast loop (-m "not slow") keeps one run of each script, OFENet on Hopper-v4 (tests/conftest.py holds it)
 CASES = [case if case[1:] == ("Hopper-v4", "ofe") else pytest.param(*case, marks=pytest.mark.slow) for case in CASES]
 
