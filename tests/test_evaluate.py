@@ -62,15 +62,20 @@ FAST = [("sac_ofe.py", ())]  # what -m "not slow" checks: an off-policy run (PPO
 
 @pytest.mark.parametrize("variant", [v if v in FAST else pytest.param(v, marks=pytest.mark.slow) for v in VARIANTS],
                          ids=lambda v: v[0] + "".join(v[1]))
-def test_check_replays_the_last_evaluation_exactly(runs, variant):
+def test_check_replays_the_last_evaluation_exactly(runs, variant, capsys):
     run_dir = runs[variant]
-    proc = run_script("evaluate.py", run_dir, "--check")
+    if variant in FAST:  # the command line, as a person types it
+        said = run_script("evaluate.py", run_dir, "--check").stdout
+    else:  # the other scripts' runs: the same main() in this process (a process each added only its start)
+        evaluate = load_script("evaluate.py")
+        evaluate.main(evaluate.Args(str(run_dir), check=True))
+        said = capsys.readouterr().out
     last = read_csv(run_dir / "evaluations.csv")[-1]
     result = read_json(run_dir / "evaluate.json")
     assert result["check"] == {"global_step": int(last["global_step"]), "csv_return_mean": last["return_mean"],
                                "replayed_return_mean": last["return_mean"], "match": True}
     assert result["seeds"] == [ru.seed_for(1, 1, int(last["global_step"]), i) for i in range(2)]
-    assert "check passed" in proc.stdout
+    assert "check passed" in said
 
 
 def test_check_fails_in_one_line_when_model_pt_is_another_policy(runs, tmp_path):
