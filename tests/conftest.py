@@ -129,11 +129,11 @@ class Shared:
     by the first to ask under a file lock, and handed to each asker as a copy of its own (a test that writes into its
     run, evaluate.json or a resume, changes no other test's)."""
 
-    def __init__(self, tmp_path_factory):
+    def __init__(self, tmp_path_factory, xdist_worker):
         self.tmp_path_factory = tmp_path_factory
         base = tmp_path_factory.getbasetemp()
         # each worker's basetemp is popen-gw<n> in the session's folder; without xdist, basetemp is that folder
-        self.cache = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "shared"
+        self.cache = (base.parent if xdist_worker else base) / "shared"
         self.cache.mkdir(exist_ok=True)
 
     def folder(self, name, make):
@@ -172,8 +172,8 @@ class Shared:
 
 
 @pytest.fixture(scope="session")
-def shared(tmp_path_factory):
-    return Shared(tmp_path_factory)
+def shared(request, tmp_path_factory):
+    return Shared(tmp_path_factory, xdist_worker=hasattr(request.config, "workerinput"))
 
 
 def read_csv(path):

@@ -26,8 +26,7 @@ class Factory:
         return path
 
 
-def test_a_folder_is_made_once_for_askers_side_by_side_and_each_gets_its_own_copy(tmp_path, monkeypatch):
-    monkeypatch.delenv("PYTEST_XDIST_WORKER", raising=False)
+def test_a_folder_is_made_once_for_askers_side_by_side_and_each_gets_its_own_copy(tmp_path):
     made = []
 
     def make(path):
@@ -39,7 +38,7 @@ def test_a_folder_is_made_once_for_askers_side_by_side_and_each_gets_its_own_cop
 
     # two workers' sessions: each its own Shared, one cache folder
     factory = Factory(tmp_path)
-    askers = [Shared(factory), Shared(factory)]
+    askers = [Shared(factory, xdist_worker=True), Shared(factory, xdist_worker=True)]
     copies = [None, None]
 
     def ask(i):
@@ -62,15 +61,14 @@ def test_a_folder_is_made_once_for_askers_side_by_side_and_each_gets_its_own_cop
     assert len(made) == 2
 
 
-def test_a_failed_make_fails_every_asker_the_same_way_and_is_tried_once(tmp_path, monkeypatch):
-    monkeypatch.delenv("PYTEST_XDIST_WORKER", raising=False)
+def test_a_failed_make_fails_every_asker_the_same_way_and_is_tried_once(tmp_path):
     tries = []
 
     def make(path):
         tries.append(path)
         raise AssertionError("sac_ofe.py exited 1: the reason")
 
-    shared = Shared(Factory(tmp_path))
+    shared = Shared(Factory(tmp_path), xdist_worker=False)
     for _ in range(2):
         with pytest.raises(AssertionError, match="^sac_ofe.py exited 1: the reason$"):
             shared.folder(["a run"], make)
@@ -86,9 +84,11 @@ def test_a_failed_make_fails_every_asker_the_same_way_and_is_tried_once(tmp_path
     assert len(tries) == 2
 
 
-def test_xdist_workers_share_the_sessions_folder(tmp_path, monkeypatch):
+def test_xdist_workers_share_the_sessions_folder(tmp_path, request, tmp_path_factory):
     factory = Factory(tmp_path)
-    monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw1")
-    assert Shared(factory).cache == tmp_path / "shared"  # beside popen-gw0 and popen-gw1, not in one of them
-    monkeypatch.delenv("PYTEST_XDIST_WORKER")
-    assert Shared(factory).cache == tmp_path / "basetemp" / "shared"  # not beside other sessions' folders
+    assert Shared(factory, xdist_worker=True).cache == tmp_path / "shared"  # beside popen-gw0 and popen-gw1
+    assert Shared(factory, xdist_worker=False).cache == tmp_path / "basetemp" / "shared"  # not beside other sessions'
+    # and the fixture knows which this session is
+    shared = request.getfixturevalue("shared")
+    base = tmp_path_factory.getbasetemp()
+    assert shared.cache == (base.parent if hasattr(request.config, "workerinput") else base) / "shared"
