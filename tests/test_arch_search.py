@@ -2,13 +2,14 @@
 
 import os
 import re
+import shutil
 import signal
 import sys
 import time
 
 import pytest
 import tyro
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, signal_at
+from conftest import ROOT, load_script, read_csv, read_json, run_script, signal_at, tiny_run
 
 arch = load_script("arch_search.py")
 
@@ -22,6 +23,21 @@ TINY = ["--env-id", "Hopper-v4", "--train-transitions", "1500", "--test-transiti
 def search(tmp_path):
     return lambda *flags, check=True: run_script("arch_search.py", *TINY, "--cache-dir", tmp_path / "cache",
                                                  "--output-dir", tmp_path / "out", *flags, check=check)
+
+
+GRID = ("--seeds", "1", "--layers", "2", "--activations", "tanh")  # mlp and densenet, one run each
+
+
+@pytest.fixture
+def searched(tmp_path, shared, search):
+    """`search` with the search of GRID done in tmp_path (its cache and scores): a copy of one made once a session,
+    which three tests read."""
+    make = lambda d: run_script("arch_search.py", *TINY, "--cache-dir", d / "cache", "--output-dir", d / "out",
+                                *GRID) and None
+    done, _ = shared.folder(["arch_search.py", *TINY, *GRID], make)
+    for name in ("cache", "out"):
+        shutil.copytree(done / name, tmp_path / name)
+    return search
 
 
 def test_tiny_grid_end_to_end(tmp_path, search):
@@ -45,12 +61,11 @@ def test_tiny_grid_end_to_end(tmp_path, search):
 
 
 @pytest.mark.slow
-def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, search):
-    search("--seeds", "1", "--updates", "40")  # any grid's best.json: 8 short runs
-    best = read_json(tmp_path / "out" / "best.json")
+def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, shared, searched):
+    best = read_json(tmp_path / "out" / "best.json")  # any grid's best.json: GRID's
     for script in ("sac_ofe.py", "td3_ofe.py"):
-        run_dir = tmp_path / script
-        run_script(script, "--env-id", "Hopper-v4", "--output-dir", run_dir, *TINY_ARGS[script], *best["flags"])
+        # through `shared`: an architecture of tests/test_smoke.py's grid would be its run (GRID's best: densenet)
+        run_dir, _ = shared.run(*tiny_run(script, "Hopper-v4", *best["flags"]))
         config = read_json(run_dir / "config.json")["args"]
         assert (config["ofe_block"], config["ofe_layers"], config["ofe_activation"]) == \
             (best["block"], best["layers"], best["activation"])
@@ -144,8 +159,8 @@ def test_a_search_refuses_a_directory_made_with_any_setting_that_changes_a_score
 
 
 @pytest.mark.slow
-def test_other_settings_in_the_same_directory_are_refused(tmp_path, search):
-    search("--seeds", "1", "--layers", "2", "--activations", "tanh")
+def test_other_settings_in_the_same_directory_are_refused(tmp_path, searched):
+    search = searched  # GRID's search done there
     proc = search("--updates", "200", check=False)
     assert proc.returncode != 0 and "other settings" in proc.stderr and "Traceback" not in proc.stderr
     search("--updates", "200", "--seeds", "1", "--layers", "2", "--activations", "tanh", "--overwrite")
@@ -153,9 +168,8 @@ def test_other_settings_in_the_same_directory_are_refused(tmp_path, search):
 
 
 @pytest.mark.slow
-def test_a_corrupt_cache_or_a_cut_scores_row_is_redone_and_ranked(tmp_path, search):
-    grid = ("--seeds", "1", "--layers", "2", "--activations", "tanh")  # mlp and densenet, one run each
-    search(*grid)
+def test_a_corrupt_cache_or_a_cut_scores_row_is_redone_and_ranked(tmp_path, searched):
+    search, grid = searched, GRID  # GRID's search done there
     out = tmp_path / "out"
     ranking, best = (out / "ranking.csv").read_text(), read_json(out / "best.json")
     (cached,) = (tmp_path / "cache").iterdir()
