@@ -245,19 +245,21 @@ def test_the_plan_gives_a_lone_run_its_whole_time_on_any_number_of_workers(tmp_p
 @pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
-    # a task that exists, with discrete actions, which the script refuses when its run starts
-    proc = harness("--suite", "smoke", "--methods", "sac", "--seeds", 1, "--envs", "Hopper-v4", "CartPole-v1",
-                   "--results-dir", results, check=False)
+    # a flag every run gets that Walker2d-v4 (17-d) takes and the script refuses on Hopper-v4 (11-d) when its run
+    # starts: the plan refuses what no run of a task could take (a discrete action space), not this
+    proc = harness("--suite", "smoke", "--methods", "sac", "--seeds", 1, "--envs", "Walker2d-v4", "Hopper-v4",
+                   "--results-dir", results, "--", "--ofe-target-dim", "12", check=False)
     assert proc.returncode == 1
-    assert "1 of 2 runs failed" in proc.stderr and "Discrete action space" in proc.stderr
-    assert len(read_csv(results / "Hopper-v4" / "sac" / "seed1" / "evaluations.csv")) == 2
+    assert "1 of 2 runs failed" in proc.stderr and "--ofe-target-dim must lie in [1, 11]" in proc.stderr
+    assert len(read_csv(results / "Walker2d-v4" / "sac" / "seed1" / "evaluations.csv")) == 2
     failures = read_json(results / "summary.json")["failures"]
-    assert list(failures) == ["CartPole-v1/sac/seed1"] and "Box" in failures["CartPole-v1/sac/seed1"]["log_tail"]
+    assert list(failures) == ["Hopper-v4/sac/seed1"] and "[1, 11]" in failures["Hopper-v4/sac/seed1"]["log_tail"]
     # a later invocation that runs something else keeps the failure on record beside its own (empty) list
-    harness("--suite", "smoke", "--methods", "sac", "--seeds", 2, "--envs", "Hopper-v4", "--results-dir", results)
+    harness("--suite", "smoke", "--methods", "sac", "--seeds", 2, "--envs", "Walker2d-v4", "--results-dir", results,
+            "--", "--ofe-target-dim", "12")
     summary = read_json(results / "summary.json")
-    assert summary["failures"] == {} and list(summary["failures_so_far"]) == ["CartPole-v1/sac/seed1"]
-    assert set(summary["durations_s"]) == {"Hopper-v4/sac/seed1", "CartPole-v1/sac/seed1", "Hopper-v4/sac/seed2"}
+    assert summary["failures"] == {} and list(summary["failures_so_far"]) == ["Hopper-v4/sac/seed1"]
+    assert set(summary["durations_s"]) == {"Walker2d-v4/sac/seed1", "Hopper-v4/sac/seed1", "Walker2d-v4/sac/seed2"}
 
 
 def planned(stdout):
