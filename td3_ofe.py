@@ -400,6 +400,25 @@ class Agent:
                 torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), self.args.tau)
         return {"qf_loss": qf_loss.detach(), "actor_loss": actor_loss.detach()}
 
+    @torch.no_grad()
+    def diagnose(self, episodes: list) -> dict:
+        """What tells curves apart, on an evaluation's episodes (no update has seen them): the auxiliary loss on
+        them (eval-mode BatchNorm, as the agent's features), and the critics' mean Q of their state-action pairs
+        beside the discounted return that followed (over-estimation when Q is the larger)."""
+        t = lambda k: torch.as_tensor(np.concatenate([e[k] for e in episodes]), device=self.device)
+        obs, act, next_obs = t("obs"), t("act"), t("next_obs")
+        out = {}
+        if self.learn_aux:
+            out["heldout_aux_loss"] = self.feats.aux_loss(obs, act, next_obs).item()
+        # A time-out cuts the return short: keep the steps whose cut-off tail weighs under gamma^300 (0.05 at 0.99).
+        keep = np.concatenate([np.ones(len(e["rew"]), bool) if e["term"][-1] else
+                               np.arange(len(e["rew"]), 0, -1) >= 300 for e in episodes])
+        if keep.any():
+            g = np.concatenate([ru.discounted_returns(e["rew"], self.args.gamma) for e in episodes])
+            q = self.qf(self.feats.encode_action(self.feats.encode_obs(obs), act)).min(0).values.cpu().numpy()
+            out["q_eval"], out["return_eval"] = float(q[keep].mean()), float(g[keep].mean())
+        return out
+
     def modules(self):
         return {"feats": self.feats, "actor": self.actor, "actor_target": self.actor_target, "qf": self.qf,
                 "qf_target": self.qf_target}
@@ -503,7 +522,8 @@ def main(args: Args) -> str:
         if step % args.eval_frequency == 0 or step == args.total_timesteps:
             aux_loss = eval_means.pop().get("aux_loss", "")
             run.evaluate(step, lambda o: agent.act(o, deterministic=True), eval_envs, aux_loss,
-                         lambda: rb.next_obs()[:, :target_dim].var(0).mean().item())
+                         lambda: rb.next_obs()[:, :target_dim].var(0).mean().item(),
+                         diagnose=agent.diagnose)
         run.heartbeat(step)
         if terminated or truncated:
             run.log_episode(step, info["episode"]["r"], info["episode"]["l"])

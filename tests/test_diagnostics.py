@@ -1,6 +1,6 @@
-"""What SAC logs beside its losses so that a reader can tell two curves apart (issue 39, item 4): the auxiliary loss
-on held-out transitions (the evaluation's, which no update has seen), the critics' Q of the evaluated pairs beside the
-discounted return that followed them, the policy's entropy and its mean Q."""
+"""What SAC logs beside its losses so that a reader can tell two curves apart (issue 39, item 4), and TD3 but
+for the entropy: the auxiliary loss on held-out transitions (the evaluation's, which no update has seen), the critics'
+Q of the evaluated pairs beside the discounted return that followed them, the policy's entropy and its mean Q."""
 
 import numpy as np
 import pytest
@@ -58,12 +58,14 @@ def test_diagnose_gives_the_held_out_aux_loss_and_q_beside_the_return_that_follo
     assert out["return_eval"] == pytest.approx(g[keep].mean(), rel=1e-5)
 
 
-def test_a_run_logs_the_diagnostics_and_the_update_statistics(tmp_path):
-    m = load_script("sac_ofe.py")
-    args = tyro.cli(m.Args, args=[*TINY_ARGS["sac_ofe.py"], "--output-dir", str(tmp_path / "run")],
+@pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py"])
+def test_a_run_logs_the_diagnostics_and_the_update_statistics(script, tmp_path):
+    m = load_script(script)
+    args = tyro.cli(m.Args, args=[*TINY_ARGS[script], "--output-dir", str(tmp_path / "run")],
                     config=(tyro.conf.FlagCreatePairsOff,))
     tags = tensorboard_tags(m.main(args))
     for tag in ("diagnostics/heldout_aux_loss", "diagnostics/q_eval", "diagnostics/return_eval"):
         assert [s for s, _ in tags[tag]] == [150, 300]  # at each evaluation after learning began, and the end
-    entropy = [v for _, v in tags["losses/entropy"]]
-    assert tags["losses/q_pi"] and entropy and all(np.isfinite(entropy))
+    if script == "sac_ofe.py":  # SAC's policy has an entropy
+        entropy = [v for _, v in tags["losses/entropy"]]
+        assert tags["losses/q_pi"] and entropy and all(np.isfinite(entropy))

@@ -303,7 +303,7 @@ def test_sb3s_arguments_are_positional_in_sb3s_order(name):
     sig, sb3_sig = inspect.signature(cls), inspect.signature(sb3_cls)
     assert list(sig.parameters)[: len(sb3_sig.parameters)] == list(sb3_sig.parameters)
     ofe = [p for p in sig.parameters.values() if p.kind is p.KEYWORD_ONLY]
-    assert [p.name for p in ofe] == ["ofe_kwargs", "ofe_pretrain_steps", "ofe_lr", "ofe_batch_size"]
+    assert [p.name for p in ofe] == ["ofe_kwargs", "ofe_pretrain_steps", "ofe_lr", "ofe_batch_size", "torch_threads"]
     assert sig.parameters["learning_starts"].default == 10_000
 
     # positional arguments meet the same refusals (n_steps is the 15th of SB3's)

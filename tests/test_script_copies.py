@@ -18,6 +18,7 @@ SAC, TD3, ML = "sac_ofe.py", "td3_ofe.py", "ml_sac.py"
 COPIES = {
     "Actor": {SAC, ML}, "TwinQ": {SAC, TD3, ML}, "checkpoint_bytes": {SAC, TD3, ML}, "run_facts": {SAC, TD3},
     "main": {SAC, TD3}, "Agent.act": {SAC, ML}, "Agent.aux_update": {SAC, TD3}, "Agent.critic_loss": {SAC, TD3},
+    "Agent.diagnose": {SAC, TD3},
     "Agent.modules": {SAC, ML}, "Agent.optimizers": {SAC, TD3}, "Agent.state_dict": {SAC, ML},
     "Agent.load_state_dict": {SAC, ML},
 }
