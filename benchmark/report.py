@@ -477,9 +477,10 @@ def method_colors(methods) -> dict:
     return {m: cmap(i % cmap.N) for i, m in enumerate(ordered)}
 
 
-def plot_curves(path: str, curves: pd.DataFrame) -> dict:
-    """Step-score curves per task, mean over seeds with the std shaded (the paper's Figure 2); returns each panel's
-    colour per method."""
+def plot_curves(path: str, curves: pd.DataFrame, seeds: pd.DataFrame | None = None) -> dict:
+    """Step-score curves per task, mean over seeds with the std shaded (the paper's Figure 2), and each seed's own
+    curve as a thin line (`seeds`: long_format's rows; at 3 seeds a mean can hide one seed that carries it); returns
+    each panel's colour per method."""
     plt = pyplot()
     colors = method_colors(curves["method"])
     envs = list(dict.fromkeys(curves["env_id"]))
@@ -492,7 +493,11 @@ def plot_curves(path: str, curves: pd.DataFrame) -> dict:
             ax.plot(c["global_step"], c["mean"], label=method, color=colors[method])
             ax.fill_between(c["global_step"], c["mean"] - c["std"], c["mean"] + c["std"], alpha=0.2,
                             color=colors[method])
-        drawn[env_id] = {line.get_label(): line.get_color() for line in ax.get_lines()}
+            own = seeds[(seeds["task"] == env_id) & (seeds["method"] == method)] if seeds is not None else seeds
+            for _, seed in (own.groupby("seed") if own is not None else ()):
+                ax.plot(seed["global_step"], seed["return_mean"], color=colors[method], linewidth=0.7, alpha=0.45,
+                        label="_seed")  # "_": left out of the legend
+        drawn[env_id] = {line.get_label(): line.get_color() for line in ax.get_lines() if line.get_label() != "_seed"}
         ax.set_title(env_id)
         ax.set_xlabel("environment steps")
         ax.set_ylabel("step score")
@@ -579,10 +584,11 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     atomic_text(out("ratios.csv"), ratio.to_csv(index=False))
     atomic_text(out("curves.csv"), curves.to_csv(index=False))
     atomic_text(out("scores.csv"), scored.to_csv(index=False))
-    atomic_text(out("evaluations_long.csv"), long_format(runs).to_csv(index=False))
+    long = long_format(runs)
+    atomic_text(out("evaluations_long.csv"), long.to_csv(index=False))
     atomic_text(out("aggregates.csv"), agg.to_csv(index=False))
     atomic_text(out("profile.csv"), profile.to_csv(index=False))
-    plot_curves(out("curves.png"), curves)
+    plot_curves(out("curves.png"), curves, long)
     if len(profile):
         plot_profile(out("profile.png"), profile, method_colors(summary["method"]))
     if bars:

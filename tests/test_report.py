@@ -224,6 +224,24 @@ def test_each_method_keeps_its_colour_in_every_panel(tmp_path):
     assert len({drawn["Ant-v4"]["SAC (OFE)"], drawn["Ant-v4"]["SAC"], drawn["Walker2d-v4"]["TD3"]}) == 3
 
 
+def test_every_seed_is_drawn_beside_the_mean_in_its_methods_colour(tmp_path, monkeypatch):
+    rows = [{"env_id": "Ant-v4", "method": m, "global_step": s, "mean": 1.0, "std": 0.1}
+            for m in ("SAC (OFE)", "SAC") for s in (1, 2)]
+    seeds = pd.DataFrame([{"task": "Ant-v4", "method": m, "seed": seed, "global_step": s, "return_mean": seed * s}
+                          for m, n in (("SAC (OFE)", 3), ("SAC", 2)) for seed in range(1, n + 1) for s in (1, 2)])
+    figures = []
+    monkeypatch.setattr(report, "save", lambda fig, path: figures.append(fig))
+    drawn = report.plot_curves(str(tmp_path / "curves.png"), pd.DataFrame(rows), seeds)
+    (ax,) = [a for a in figures[0].axes if a.get_lines()]
+    own = [line for line in ax.get_lines() if line.get_label() == "_seed"]
+    assert sorted(tuple(line.get_ydata()) for line in own) == [(1, 2), (1, 2), (2, 4), (2, 4), (3, 6)]
+    by_colour = {}
+    for line in own:
+        by_colour.setdefault(line.get_color(), []).append(line)
+    assert sorted(len(v) for v in by_colour.values()) == [2, 3]
+    assert {c for c in by_colour} == set(drawn["Ant-v4"].values()) and len(drawn["Ant-v4"]) == 2  # no seed in it
+
+
 @pytest.mark.slow
 def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path):
     write_run(tmp_path / "runs" / "a", "Hopper-v4", "SAC", "SAC", "raw", 1, [1.0, 2.0])
