@@ -42,9 +42,12 @@ def test_the_sb3_classes_set_one_thread_unless_told_otherwise():
 
 def test_the_threads_table_times_one_and_two_threads_with_each_wait_policy_beside_each_load():
     import importlib
+    import os
     import sys
 
-    sys.path.insert(0, "benchmark")
+    from conftest import ROOT
+
+    sys.path.insert(0, os.path.join(ROOT, "benchmark"))
     throughput = importlib.import_module("throughput")
     configs = throughput.threads_configs(throughput.Args(threads_table=True, beside=(0, 1)))
     assert [(c["threads"], c["env"].get("OMP_WAIT_POLICY"), c["beside"]) for c in configs] == [
