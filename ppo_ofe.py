@@ -48,8 +48,7 @@ class Args:
     compile: bool = False
     """torch.compile the loss computations (eager where compilation is unavailable)"""
     threads: int = 1
-    """torch threads for intra-op parallelism (0: PyTorch's default, one per core). One by default: beside other
-    work on the cores, two threads ran a fifth as fast as one (docs/speed.md)"""
+    """torch threads for intra-op parallelism (0: PyTorch's default, one per core; docs/speed.md says why 1)"""
     track: bool = False
     """log to Weights and Biases (needs the wandb package)"""
     wandb_project_name: str = "ofenet"
@@ -316,9 +315,8 @@ class ObsNormalizer(nn.Module):
 
 def mlp(in_dim: int, hidden: tuple, out_dim: int, out_std: float) -> nn.Sequential:
     """tanh MLP with orthogonal initialisation (as in PPO's baselines code); last layer scaled by out_std."""
-    sizes, layers = (in_dim, *hidden), []
-    for a, b in zip(sizes[:-1], sizes[1:]):
-        layers += [nn.Linear(a, b), nn.Tanh()]
+    sizes = (in_dim, *hidden)
+    layers = [m for a, b in zip(sizes[:-1], sizes[1:]) for m in (nn.Linear(a, b), nn.Tanh())]
     layers.append(nn.Linear(sizes[-1], out_dim))
     for layer in layers[::2]:
         nn.init.orthogonal_(layer.weight, out_std if layer is layers[-1] else math.sqrt(2))

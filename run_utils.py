@@ -501,7 +501,7 @@ def evaluate(policy, envs: list, seeds: list, videos: dict | None = None, record
     while running.any():
         idx = np.flatnonzero(running)
         for i, action in zip(idx, policy(obs[idx])):
-            before = obs[i].copy()
+            before = obs[i].copy() if record is not None else None
             obs[i], reward, terminated, truncated, _ = envs[i].step(action)
             if record is not None:
                 steps[i].append((before, np.asarray(action), reward, obs[i].copy(), terminated))
@@ -877,7 +877,7 @@ class Run:
                       f"{now - t0:.0f} s, ETA {eta:.0f} s", flush=True)
                 last = now
         self.log_pretraining(step, losses, time.time() - t0, name, loss)
-        self.t_line = time.time()
+        self.t_line, self.step_line = time.time(), step  # the heartbeat's SPS leaves the pre-training out
         return losses
 
     def log_pretraining(self, step: int, losses: list, seconds: float, name: str = "the OFENet", loss: str = "aux"):

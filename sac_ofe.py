@@ -46,8 +46,7 @@ class Args:
     compile: bool = False
     """torch.compile the loss computations (eager where compilation is unavailable)"""
     threads: int = 1
-    """torch threads for intra-op parallelism (0: PyTorch's default, one per core). One by default: beside other
-    work on the cores, two threads ran a fifth as fast as one (docs/speed.md)"""
+    """torch threads for intra-op parallelism (0: PyTorch's default, one per core; docs/speed.md says why 1)"""
     track: bool = False
     """log to Weights and Biases (needs the wandb package)"""
     wandb_project_name: str = "ofenet"

@@ -116,7 +116,10 @@ SCRIPT_BAD = {
 
 @pytest.mark.parametrize("script,case", [(s, i) for s, cases in SCRIPT_BAD.items() for i in range(len(cases))])
 def test_settings_outside_their_range_are_refused_before_anything_is_built(tmp_path, script, case):
-    flags, expected = SCRIPT_BAD[script][case]
+    refused_in_one_line_before_anything(tmp_path, script, *SCRIPT_BAD[script][case])
+
+
+def refused_in_one_line_before_anything(tmp_path, script, flags, expected):
     m, args = parse(script, flags, tmp_path)
     with pytest.raises(SystemExit) as exit_info:
         m.main(args)
@@ -219,13 +222,7 @@ NUMBERS_BAD = {
 
 @pytest.mark.parametrize("script,case", [(s, i) for s, cases in NUMBERS_BAD.items() for i in range(len(cases))])
 def test_numbers_outside_their_range_are_one_line_before_anything_is_written(tmp_path, script, case):
-    flags, expected = NUMBERS_BAD[script][case]
-    m, args = parse(script, flags, tmp_path)
-    with pytest.raises(SystemExit) as exit_info:
-        m.main(args)
-    message = str(exit_info.value)
-    assert message.startswith(f"{script}: error: {expected}") and "\n" not in message
-    assert not (tmp_path / "run").exists()
+    refused_in_one_line_before_anything(tmp_path, script, *NUMBERS_BAD[script][case])
 
 
 def test_a_seed_at_numpys_bound_is_taken(tmp_path):
