@@ -22,15 +22,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-# A few hundred steps: enough to pass through every phase (random actions, pre-training, learning, evaluation).
-COMMON = ["--total-timesteps", "300", "--learning-starts", "100", "--ofe-pretrain-steps", "20",
-          "--ofe-batch-size", "64", "--eval-frequency", "150", "--eval-episodes", "2", "--checkpoint-frequency", "0",
-          "--threads", "1"]
+# A few hundred steps: enough to pass through every phase (random actions, pre-training, learning, evaluation). The
+# off-policy scripts learn for the last 100 (an update a step is most of a tiny run's time), PPO for two rollouts.
+COMMON = ["--total-timesteps", "300", "--ofe-pretrain-steps", "20", "--ofe-batch-size", "64", "--eval-frequency", "150",
+          "--eval-episodes", "2", "--checkpoint-frequency", "0", "--threads", "1"]
+OFF_POLICY = ["--learning-starts", "200", "--batch-size", "64", "--log-frequency", "50"]
 TINY_ARGS = {
-    "sac_ofe.py": COMMON + ["--batch-size", "64", "--log-frequency", "50"],
-    "td3_ofe.py": COMMON + ["--batch-size", "64", "--log-frequency", "50"],
-    "ppo_ofe.py": COMMON + ["--horizon", "100", "--minibatch-size", "25", "--update-epochs", "2"],
-    "ml_sac.py": [a.replace("--ofe-", "--ml-") for a in COMMON] + ["--batch-size", "64", "--log-frequency", "50"],
+    "sac_ofe.py": COMMON + OFF_POLICY,
+    "td3_ofe.py": COMMON + OFF_POLICY,
+    "ppo_ofe.py": COMMON + ["--learning-starts", "100", "--horizon", "100", "--minibatch-size", "25", "--update-epochs",
+                            "2"],
+    "ml_sac.py": [a.replace("--ofe-", "--ml-") for a in COMMON] + OFF_POLICY,
 }
 TINY = TINY_ARGS["sac_ofe.py"]
 
@@ -158,17 +160,40 @@ class Shared:
             shutil.copytree(self.cache / key / "run", copy, symlinks=True)
         return copy, result
 
-    def run(self, script, *args):
+    def run(self, script, *args, process=True):
         """(a copy of the output directory, the finished process's returncode, stdout and stderr) of
-        `run_script(script, *args, "--output-dir", <its folder>)`, trained once a session."""
+        `run_script(script, *args, "--output-dir", <its folder>)`, trained once a session. process=False: the
+        script's main() on those flags in this worker, its prints captured (no interpreter to start, no torch to
+        import: about 3 s a run), for what a process of its own does not change (a flag's path through the code)."""
         args = list(map(str, args))
 
         def make(out):
+            if not process:
+                return run_in_process(script, *args, "--output-dir", out)
             proc = run_script(script, *args, "--output-dir", out)
             return {"returncode": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr}
 
-        copy, result = self.folder([script, *args], make)
+        copy, result = self.folder([script, *args] + ([] if process else ["(in-process)"]), make)
         return copy, SimpleNamespace(**{k: result[k] for k in ("returncode", "stdout", "stderr")})
+
+
+def run_in_process(script, *args):
+    """What run_script gives, from the script's main() called here as its __main__ block calls it."""
+    import contextlib
+    import io
+    import warnings
+
+    import run_utils as ru
+
+    m, out, err = load_script(script), io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # as run_script's PYTHONWARNINGS=ignore
+        try:
+            m.main(ru.cli(m.Args, args=list(map(str, args))))
+        except SystemExit as e:
+            said = err.getvalue()[-3000:]
+            raise AssertionError(f"{script} {' '.join(map(str, args))} exited {e.code}:\n{said}") from None
+    return {"returncode": 0, "stdout": out.getvalue(), "stderr": err.getvalue()}
 
 
 @pytest.fixture(scope="session")

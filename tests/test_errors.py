@@ -243,10 +243,10 @@ def test_a_run_that_ends_non_finite_writes_no_model(tmp_path, monkeypatch, where
     m, args = parse("sac_ofe.py", ["--log-frequency", "1000"], tmp_path)
     update, (name, expected), updates = m.Agent.update, NAN_AT[where], []
 
-    def poisoned(agent, batch):  # the last update (of 200: steps 101 to 300) turns NaN
+    def poisoned(agent, batch):  # the last update (of 100: steps 201 to 300) turns NaN
         out = update(agent, batch)
         updates.append(1)
-        if len(updates) == 200:
+        if len(updates) == 100:
             if where == "weights":
                 with torch.no_grad():
                     agent.actor.fc1.weight[0, 0] = float("nan")
@@ -264,7 +264,8 @@ def test_a_run_that_ends_non_finite_writes_no_model(tmp_path, monkeypatch, where
 def test_a_checkpoint_is_not_written_over_a_non_finite_loss(tmp_path, monkeypatch):
     import torch
 
-    m, args = parse("sac_ofe.py", ["--log-frequency", "1000", "--checkpoint-frequency", "150"], tmp_path)
+    # the first checkpoint falls due at an episode's end from step 250 on, after learning began (at 200)
+    m, args = parse("sac_ofe.py", ["--log-frequency", "1000", "--checkpoint-frequency", "250"], tmp_path)
     update = m.Agent.update
     monkeypatch.setattr(m.Agent, "update", lambda agent, batch: {**update(agent, batch),
                                                                  "actor_loss": torch.tensor(float("inf"))})
@@ -272,7 +273,7 @@ def test_a_checkpoint_is_not_written_over_a_non_finite_loss(tmp_path, monkeypatc
         m.main(args)
     message = str(exit_info.value)
     step = int(re.search(r"by step (\d+);", message).group(1))
-    assert message.startswith("sac_ofe.py: error: non-finite actor_loss (inf) by step ") and 150 <= step < 300
+    assert message.startswith("sac_ofe.py: error: non-finite actor_loss (inf) by step ") and 250 <= step < 300
     assert not (tmp_path / "run" / "checkpoint.pt").exists()
 
 

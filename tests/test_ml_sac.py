@@ -55,8 +55,9 @@ def test_rl_losses_do_not_train_the_model_network():
     assert not torch.equal(agent.feats.state_dict()["encoder.weight"], before["encoder.weight"])
 
 
-SMOKE = [(env_id, flags) for flags in (["--ml-size", "third"], ["--ml-size", "ofe-like"], ["--freeze-model"])
-         for env_id in ("Walker2d-v4", "Walker2d-v5")]
+# each setting once, and a v5 task once: the task reaches ml_sac.py through run_utils.make_env, whatever the setting
+SMOKE = [("Walker2d-v4", ["--ml-size", "third"]), ("Walker2d-v5", ["--ml-size", "ofe-like"]),
+         ("Walker2d-v4", ["--freeze-model"])]
 # the fast loop (-m "not slow") keeps the first, the paper's ML-SAC (1/3) (tests/conftest.py holds it)
 SMOKE = [pytest.param(env_id, flags, id=f"{env_id}-{flags[-1].lstrip('-')}", marks=[pytest.mark.slow] if i else [])
          for i, (env_id, flags) in enumerate(SMOKE)]
@@ -64,7 +65,8 @@ SMOKE = [pytest.param(env_id, flags, id=f"{env_id}-{flags[-1].lstrip('-')}", mar
 
 @pytest.mark.parametrize("env_id,flags", SMOKE)
 def test_smoke(shared, env_id, flags):
-    out, _ = shared.run(*tiny_run("ml_sac.py", env_id, *flags))  # the first: tests/test_evaluate.py's ML-SAC run too
+    # the first (the fast loop's, tests/test_evaluate.py's ML-SAC run too) a process of its own; the others in-process
+    out, _ = shared.run(*tiny_run("ml_sac.py", env_id, *flags), process=flags == ["--ml-size", "third"])
     config = read_json(out / "config.json")
     expected = {"third": 5, "ofe-like": 257}.get(flags[-1], 5)
     assert (config["dim_z_o"], config["dim_z_oa"]) == (expected, expected + 6)

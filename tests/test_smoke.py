@@ -24,15 +24,22 @@ SCRIPTS = {
 }
 # a v5 task with an OFENet (whose sizes follow the task; without one, the run is v4's raw run on other arrays): Ant's,
 # with the contact forces the OFENet's target leaves out (Hopper-v5's target, all 11 entries, is test_ofenet.py's)
-CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS] + [
-    (script, "Ant-v5", "ofe") for script in SCRIPTS]
+# TD3's training loop is SAC's (test_script_copies.py holds main and Agent.aux_update identical) and the OFENet the same
+# in every script (test_ofenet_copies.py): TD3 runs what its own Agent wires (the OFENet's flags, the block and its
+# activation through mlp) on Hopper alone, and resnet, which only the OFENet reads, runs in SAC alone
+LEFT_OUT = {("td3_ofe.py", "freeze-ofe"), ("td3_ofe.py", "resnet"), ("ppo_ofe.py", "resnet")}
+CASES = [(script, "Hopper-v4", name) for script in SCRIPTS for name in FLAGS if (script, name) not in LEFT_OUT] + [
+    (script, "Ant-v5", "ofe") for script in ("sac_ofe.py", "ppo_ofe.py")]
 # the fast loop (-m "not slow") keeps one run of each script, OFENet on Hopper-v4 (tests/conftest.py holds it)
 CASES = [case if case[1:] == ("Hopper-v4", "ofe") else pytest.param(*case, marks=pytest.mark.slow) for case in CASES]
 
 
 @pytest.mark.parametrize("script,env_id,name", CASES)
 def test_smoke(shared, script, env_id, name):
-    out, proc = shared.run(*tiny_run(script, env_id, *FLAGS[name]))
+    # the fast loop's run of each script is a process of its own, as a person starts it, and so is the raw run that
+    # tests/test_evaluate.py reads too; the others run in-process (a flag's path through the code needs no process)
+    process = env_id == "Hopper-v4" and name in ("ofe", "raw")
+    out, proc = shared.run(*tiny_run(script, env_id, *FLAGS[name]), process=process)
     assert "step 300/300" in proc.stdout
 
     config = read_json(out / "config.json")
@@ -72,6 +79,8 @@ def test_smoke(shared, script, env_id, name):
 
     model = torch.load(out / "model.pt", weights_only=True)
     assert set(model) >= {"args", "feats", "actor"}
+    if uses_ofe:  # BatchNorm's statistics in the OFENet's layers, unless --no-bn
+        assert any(k.endswith("running_mean") for k in model["feats"]) == (name != "no-bn")
     if name == "mlp":  # a block, depth and activation not the defaults: the rebuilt agent must take them from model.pt
         check_model_pt_acts_as_the_last_evaluation(out, script)
 
