@@ -9,21 +9,11 @@ import sys
 from unittest import mock
 
 import pytest
-from conftest import ROOT, TINY_ARGS, run_script
+from conftest import ROOT
 
 import run_utils as ru
 
-
-@pytest.mark.slow
-def test_resume_says_from_which_step(tmp_path):
-    run_dir = tmp_path / "run"
-    flags = [*TINY_ARGS["ppo_ofe.py"], "--checkpoint-frequency", "100"]
-    first = run_script("ppo_ofe.py", "--output-dir", run_dir, *flags)
-    assert "resuming" not in first.stdout
-    # PPO checkpoints at rollout ends (--horizon 100): the last before step 300 is at 200
-    proc = run_script("ppo_ofe.py", "--output-dir", run_dir, *flags, "--total-timesteps", "400", "--resume")
-    assert "resuming from step 200 (the checkpoint's) to 400" in proc.stdout.splitlines()
-
+# The resume line ("resuming from step N (the checkpoint's) to M"): tests/test_reliability.py's resume of each script
 
 HELP_SCRIPTS = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "ml_sac.py", "arch_search.py", "evaluate.py",
                 "benchmark/run.py", "benchmark/report.py", "benchmark/throughput.py", "benchmark/update_stats.py"]

@@ -9,21 +9,21 @@ from unittest import mock
 
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, signal_at, tensorboard_tags, tiny_run
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, signal_at, tensorboard_tags
 
 import run_utils as ru
 
-OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
+OFF_POLICY = ["--env-id", "Hopper-v4", "--total-timesteps", "600", "--learning-starts", "200",
               "--ofe-pretrain-steps", "20", "--batch-size", "64", "--ofe-batch-size", "64", "--eval-frequency", "200",
               "--eval-episodes", "2", "--log-frequency", "100", "--threads", "1"]
-# 800 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint falls at the first episode
-# end (PPO: rollout end) from step 300 on, the next from step 600 on. Small networks: what these tests check (seeds,
-# kills, resumes) is the plumbing around the learning, which a 2-layer OFENet of 8 units a layer goes through as the
-# paper's 6 x 40 does, at about half the CPU time a learning step takes
+# 600 steps that evaluate every 200; with --checkpoint-frequency 300 the first checkpoint falls at the first episode
+# end (PPO: rollout end) from step 300 on, the next from step 600 on (in a run extended to 800). Small networks: what
+# these tests check (seeds, kills, resumes) is the plumbing around the learning, which a 2-layer OFENet of 8 units a
+# layer goes through as the paper's 6 x 40 does, at about half the CPU time a learning step takes
 RUNS = {
     "sac_ofe.py": [*OFF_POLICY, "--hidden-dim", "32", "--ofe-layers", "2", "--ofe-units", "16"],
     "td3_ofe.py": [*OFF_POLICY, "--hidden-dims", "32", "32", "--ofe-layers", "2", "--ofe-units", "16"],
-    "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "800", "--learning-starts", "200",
+    "ppo_ofe.py": ["--env-id", "Hopper-v4", "--total-timesteps", "600", "--learning-starts", "200",
                    "--ofe-pretrain-steps", "20", "--horizon", "100", "--minibatch-size", "50", "--update-epochs", "2",
                    "--ofe-batch-size", "64", "--eval-frequency", "200", "--eval-episodes", "2", "--threads", "1",
                    "--ofe-layers", "2", "--ofe-units", "16"],
@@ -52,18 +52,26 @@ def results(run_dir):
 
 @pytest.mark.slow
 @scripts
-def test_same_seed_gives_the_same_evaluations(tmp_path, shared, script):
-    """Two runs of a seed, one of them writing checkpoints every 300 steps (the resume tests' reference run, which
-    a checkpoint must not change either)."""
-    a, b = tmp_path / "a", reference(shared, script)
-    run_script(script, *RUNS[script], "--checkpoint-frequency", "0", "--output-dir", a)
-    assert results(a) == results(b)
-    assert len(results(a)) == 4 and results(a)[-1][4] != ""  # aux_loss is part of what must match
+def test_same_seed_gives_the_same_evaluations(shared, script):
+    """Two runs of a seed: the resume tests' reference run, which writes checkpoints every 300 steps (a checkpoint
+    must not change a run either), and the longer run without checkpoints that an extended resume must match (what
+    it does up to step 600 cannot depend on its budget of 800)."""
+    a, b = longer(shared, script), reference(shared, script)
+    assert "resuming" not in shared.run(script, *RUNS[script], "--checkpoint-frequency", "300")[1].stdout
+    assert len(results(b)) == 3 and results(b)[-1][4] != ""  # aux_loss is part of what must match
+    # PPO scores a rollout's last step before that rollout's update, but the run's last after it (evaluate_if_due)
+    same = 2 if script == "ppo_ofe.py" else 3
+    assert results(a)[:same] == results(b)[:same] and len(results(a)) == 4
 
 
 def reference(shared, script):
     """A copy of the script's run of RUNS, checkpoints every 300 steps, never interrupted: trained once a session."""
     return shared.run(script, *RUNS[script], "--checkpoint-frequency", "300")[0]
+
+
+def longer(shared, script):
+    """A copy of the script's run of RUNS extended to 800 steps, no checkpoints: trained once a session."""
+    return shared.run(script, *RUNS[script], "--checkpoint-frequency", "0", "--total-timesteps", "800")[0]
 
 
 def killed(shared, script):
@@ -109,10 +117,11 @@ def test_resume_after_sigkill_continues_exactly(shared, script):
     # what the resume must drop: an evaluation row and TensorBoard scalars past the checkpoint
     assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400"]
     assert any(s > step for s, _ in tensorboard_tags(str(out))["charts/step_score"])
-    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
+    proc = run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
+    assert f"resuming from step {step} (the checkpoint's) to 600" in proc.stdout.splitlines()
 
     rows, tags, weights = everything_logged(out)
-    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800]  # every evaluation exactly once, in order
+    assert [int(r["global_step"]) for r in rows] == [200, 400, 600]  # every evaluation exactly once, in order
     expected_rows, expected_tags, expected_weights = everything_logged(reference(shared, script))
     assert rows == expected_rows and tags.keys() == expected_tags.keys()  # and the same as a run never interrupted
     for tag, values in expected_tags.items():
@@ -132,7 +141,7 @@ def test_ctrl_c_ends_a_training_in_one_line_that_names_its_checkpoint(tmp_path):
     assert err.strip().splitlines()[-1] == (f"{script}: interrupted; the last good checkpoint is kept in {checkpoint}: "
                                             "--resume goes on from it")
     run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
-    assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400", "600", "800"]
+    assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400", "600"]
 
 
 def test_an_interrupt_in_process_says_what_each_held_directory_keeps_and_goes_on_up(tmp_path, capsys):
@@ -178,19 +187,18 @@ def test_a_resume_refuses_every_setting_but_those_that_leave_the_learning_alone(
 
 @pytest.mark.slow
 @scripts
-def test_resume_extends_a_run_but_refuses_other_settings(tmp_path, shared, script):
-    out, longer = killed(shared, script), tmp_path / "reference"
+def test_resume_extends_a_run_but_refuses_other_settings(shared, script):
+    out = killed(shared, script)
     files = {name: (out / name).read_bytes() for name in ("checkpoint.pt", "evaluations.csv")}
     resume = [*RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume"]
     proc = run_script(script, *resume, "--seed", "2", check=False)
     assert proc.returncode != 0 and "--seed" in proc.stderr and "Traceback" not in proc.stderr
     assert {name: (out / name).read_bytes() for name in files} == files  # refused before anything changed
-    run_script(script, *resume, "--total-timesteps", "1000")
-    # the same as a run of 1,000 steps from the start
-    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--total-timesteps", "1000",
-               "--output-dir", longer)
-    (rows, tags, weights), (expected_rows, expected_tags, expected_weights) = map(everything_logged, (out, longer))
-    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800, 1000]
+    run_script(script, *resume, "--total-timesteps", "800")  # past a second checkpoint (600 on)
+    # the same as a run of 800 steps from the start
+    (rows, tags, weights), (expected_rows, expected_tags, expected_weights) = map(everything_logged,
+                                                                                 (out, longer(shared, script)))
+    assert [int(r["global_step"]) for r in rows] == [200, 400, 600, 800]
     assert rows == expected_rows and tags == expected_tags and weights.keys() == expected_weights.keys()
     assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
@@ -203,14 +211,15 @@ def test_existing_results_are_refused_unless_resumed_or_overwritten(tmp_path, sc
     out = tmp_path / "run"
     run = RUNS[script]
     tiny = [*run[:2], "--total-timesteps", "250", *run[4:], "--checkpoint-frequency", "0", "--output-dir", str(out)]
-    run_script(script, *tiny)
+    m = load_script(script)
+    parse = lambda *flags: tyro.cli(m.Args, args=[*tiny, *flags], config=(tyro.conf.FlagCreatePairsOff,))
+    m.main(parse())  # in-process: the refusal is what a person sees, from a process of its own
     files = {p.name: p.read_bytes() for p in out.iterdir()}
     assert {"config.json", "evaluations.csv", "model.pt"} <= files.keys()
     proc = run_script(script, *tiny, check=False)
     assert proc.returncode != 0 and "another run's results" in proc.stderr
     # --overwrite with a setting refused, however late the refusal (the task, the target, the replay's memory,
     # the disk): nothing is deleted
-    m = load_script(script)
     parse = lambda *flags: tyro.cli(m.Args, args=[*tiny, "--overwrite", *flags], config=(tyro.conf.FlagCreatePairsOff,))
     buffer = "--ofe-buffer-size" if script == "ppo_ofe.py" else "--buffer-size"
     late = {"no_such_option": ["--env-kwargs", '{"no_such_option": 1}'],
@@ -223,7 +232,9 @@ def test_existing_results_are_refused_unless_resumed_or_overwritten(tmp_path, sc
         with pytest.raises(SystemExit, match="GiB free, less than a checkpoint needs"):
             m.main(parse("--checkpoint-frequency", "100"))
     assert {p.name: p.read_bytes() for p in out.iterdir()} == files  # nothing lost
-    run_script(script, *tiny, "--overwrite")
+    written = (out / "model.pt").stat().st_mtime_ns
+    m.main(parse())
+    assert (out / "model.pt").stat().st_mtime_ns > written and len(read_csv(out / "evaluations.csv")) == 2
 
 
 @scripts
@@ -324,19 +335,19 @@ def test_a_resumed_tracked_run_continues_the_same_wandb_run(tmp_path, monkeypatc
     out = tmp_path / "run"
     flags = [*TINY_ARGS_SAC, "--track", "--checkpoint-frequency", "100", "--output-dir", str(out)]
     parse = lambda extra: tyro.cli(m.Args, args=[*flags, *extra], config=(tyro.conf.FlagCreatePairsOff,))
-    m.main(parse(["--total-timesteps", "200"]))
+    m.main(parse(["--total-timesteps", "250"]))
     m.main(parse(["--total-timesteps", "300", "--resume"]))
     ids = [kw["id"] for kw in inits]  # our own id (tests/test_tracking.py runs wandb itself, offline)
     assert len(ids) == 2 and ids[0] == ids[1] and all(kw["resume"] == "allow" for kw in inits)
     assert (out / "wandb_id.txt").read_text() == ids[0]
 
 
-# in the fast loop: it reads the run the fast loop trains for tests/test_smoke.py
+@pytest.mark.slow
 def test_eta_waits_for_the_learning_phase(shared):
-    _, proc = shared.run(*tiny_run("sac_ofe.py"))  # tests/test_smoke.py's run
+    _, proc = shared.run("sac_ofe.py", *RUNS["sac_ofe.py"], "--checkpoint-frequency", "300")  # the reference run
     lines = [line for line in proc.stdout.splitlines() if line.startswith("step ")]
-    assert "ETA once learning has run for a while" in lines[0]  # the interval to step 150 began in the random phase
-    assert "ETA 00:" in lines[-1]
+    assert "ETA once learning has run for a while" in lines[0]  # the interval to step 200: the random phase
+    assert "ETA 00:" in lines[-1]  # from 400 to 600: learning
 
 
 def test_a_row_cut_by_a_kill_is_cut_off_before_the_next_is_appended(tmp_path):
