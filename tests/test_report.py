@@ -243,7 +243,7 @@ def test_every_seed_is_drawn_beside_the_mean_in_its_methods_colour(tmp_path, mon
 
 
 @pytest.mark.slow
-def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path):
+def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path, capsys):
     write_run(tmp_path / "runs" / "a", "Hopper-v4", "SAC", "SAC", "raw", 1, [1.0, 2.0])
     write_run(tmp_path / "runs" / "b", "Hopper-v4", "SAC", "SAC", "raw", 2, [3.0, 4.0])
     proc = report_cli(tmp_path / "runs", "--window", 10_000, "--title", "by hand")
@@ -253,12 +253,18 @@ def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path):
                  "profile.csv", "curves.png", "profile.png"):
         assert (tmp_path / "runs" / "report" / name).exists(), name
     assert "Warning" not in proc.stderr
+    # a refusal from a process of its own, as a person sees it; the others in-process (one line: a SystemExit's text)
+    proc = report_cli(tmp_path / "runs", "--windw", 5)
+    assert proc.returncode != 0 and "windw" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    parse = lambda *args: report.cli(report.Args, args=list(map(str, args)))
+    for args, message in (((tmp_path / "nope",), "no such folder"), ((tmp_path / "runs", "--window", 0),
+                                                                    "--window must be positive")):
+        with pytest.raises(SystemExit, match=f"^report.py: error: [^\n]*{message}[^\n]*$"):
+            report.main(parse(*args))
     (tmp_path / "empty").mkdir()
-    for args, message in (((tmp_path / "nope",), "no such folder"), ((tmp_path / "empty",), "no readable runs"),
-                          ((tmp_path / "runs", "--window", 0), "--window must be positive"),
-                          ((tmp_path / "runs", "--windw", 5), "windw")):
-        proc = report_cli(*args)
-        assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr, (args, proc.stderr)
+    capsys.readouterr()
+    assert report.main(parse(tmp_path / "empty")) == 1
+    assert capsys.readouterr().err == f"report: no readable runs under {tmp_path / 'empty'}\n"
     assert "--window" in report_cli("--help").stdout
 
 
