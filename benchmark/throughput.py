@@ -66,7 +66,8 @@ class Args:
     """PPO's rollout length for its timings"""
     quick: bool = False
     """64 steps and minibatches of 64 (the off-policy scripts' random phase: one minibatch), one repeat, one thread,
-    eager only: checks that every config runs (CI); its SPS are not the main table's"""
+    eager only, so no warm-up interval, and 10 pre-training updates: checks that every config runs (CI); its SPS are
+    not the main table's"""
     output: str = "benchmark/results/throughput"
     """folder of throughput.json and throughput.csv"""
 
@@ -96,18 +97,20 @@ def measure_script(cfg: dict, args: Args) -> tuple:
         if args.cuda:
             common.append("--cuda")
         # Three evaluations: the first closes the random phase, the second a warm-up interval as long as the timed one
-        # (torch.compile compiles there), the third the timed interval.
+        # (torch.compile compiles there), the third the timed interval. --quick (eager: nothing compiles) has no
+        # warm-up interval: its second evaluation closes the timed one.
+        intervals, pretrain_steps = (2, "10") if args.quick else (3, "100")
         if script == "ppo_ofe.py":  # evaluations at k, 2k and 3k rollouts: each interval holds k whole rollouts
             # of --horizon (at least one), as the script runs them: a rollout must split into whole minibatches
             h = args.horizon
             k = max(1, steps // h)
             random_steps = (k - 1) * h
-            common += ["--horizon", str(h), "--learning-starts", str(random_steps), "--ofe-pretrain-steps", "100",
-                       "--total-timesteps", str(3 * k * h), "--eval-frequency", str(k * h)]
+            common += ["--horizon", str(h), "--learning-starts", str(random_steps), "--ofe-pretrain-steps",
+                       pretrain_steps, "--total-timesteps", str(intervals * k * h), "--eval-frequency", str(k * h)]
         else:
             pretrain = "--ml-pretrain-steps" if script == "ml_sac.py" else "--ofe-pretrain-steps"
-            common += ["--learning-starts", str(steps), pretrain, "100", "--total-timesteps", str(3 * steps),
-                       "--eval-frequency", str(steps)]
+            common += ["--learning-starts", str(steps), pretrain, pretrain_steps, "--total-timesteps",
+                       str(intervals * steps), "--eval-frequency", str(steps)]
         threads = cfg.get("threads", args.threads)
         common[common.index("--threads") + 1] = str(threads)
         env = dict(os.environ, OMP_NUM_THREADS=str(threads), PYTHONWARNINGS="ignore", **cfg.get("env", {}))
@@ -117,7 +120,7 @@ def measure_script(cfg: dict, args: Args) -> tuple:
             raise RuntimeError(f"{script} {' '.join(common)} exited {code}:\n{output[-1500:]}")
         with open(os.path.join(tmp, "run", "evaluations.csv")) as f:
             rows = list(csv.DictReader(f))
-        return float(rows[2]["sps"]), peak
+        return float(rows[intervals - 1]["sps"]), peak
 
 
 @contextlib.contextmanager
