@@ -105,8 +105,7 @@ def test_the_prediction_target_drops_the_contact_forces_as_the_scripts_do():
 @pytest.mark.slow
 def test_a_subprocvecenv_of_tasks_without_an_observation_structure():
     # v4 MuJoCo tasks and Pendulum have no observation_structure: a get_attr of it killed the worker (an EOFError)
-    for env_id, kwargs, expected in [("Pendulum-v1", {}, 3), ("Ant-v4", {"use_contact_forces": True}, 27),
-                                     ("Ant-v5", {}, 27)]:
+    for env_id, kwargs, expected in [("Ant-v4", {"use_contact_forces": True}, 27), ("Ant-v5", {}, 27)]:
         vec_env = make_vec_env(env_id, n_envs=2, vec_env_cls=SubprocVecEnv, env_kwargs=kwargs)
         try:
             assert ofenet.default_target_dim(vec_env) == expected, env_id
@@ -114,6 +113,8 @@ def test_a_subprocvecenv_of_tasks_without_an_observation_structure():
             vec_env.close()
     vec_env = make_vec_env("Pendulum-v1", n_envs=2, vec_env_cls=SubprocVecEnv)
     try:
+        assert ofenet.default_target_dim(vec_env) == 3
+        # and its workers, asked, train on: OFESAC on the same vec env
         model = OFESAC("MlpPolicy", vec_env, **TINY)
         model.learn(104)  # 52 steps of both envs: the random phase, the pre-training, two updates
         assert model.policy.ofenet.f_pred.out_features == 3 and model.ofe_pretrained and model._n_updates == 2
@@ -354,20 +355,22 @@ def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     import test_style
 
     test_style.test_every_args_field_has_a_docstring("benchmark/sb3_check.py")
-    proc = run_check(tmp_path, sac_seeds=(1,), td3_seeds=(1,))
+    # 100 learning steps a run (check_cmd's 300 less 100), the evaluations at the learning's start and end
+    tiny = {"total_timesteps": 200, "eval_frequency": 100}
+    proc = run_check(tmp_path, sac_seeds=(1,), td3_seeds=(1,), **tiny)
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = [("OFESAC", 1), ("SAC", 1), ("OFETD3", 1), ("TD3", 1)]
     results = {(r["algo"], r["seed"]): r for r in read_json(tmp_path / "sb3_check.json")["results"]}
-    assert list(results) == runs and all(r["updates"] == 200 for r in results.values())
+    assert list(results) == runs and all(r["updates"] == 100 for r in results.values())
     assert all(results[(a, 1)]["pretrain"]["updates"] == 20 for a in ("OFESAC", "OFETD3"))
     assert results[("SAC", 1)]["pretrain_seconds"] is None and results[("TD3", 1)]["pretrain_seconds"] is None
     assert all(r["sps_learning"] > 0 and math.isfinite(r["final_return"]) for r in results.values())
     rows = read_csv(tmp_path / "sb3_check.csv")
     assert [(r["algo"], int(r["seed"]), int(r["global_step"])) for r in rows] == [
-        (a, s, step) for a, s in runs for step in (150, 300)]
+        (a, s, step) for a, s in runs for step in (100, 200)]
     table = (tmp_path / "sb3_check.md").read_text()
     assert "| step | OFESAC s1 | SAC s1 | OFETD3 s1 | TD3 s1 |" in table
-    assert "| 300 | " in table and "| learning SPS | " in table
+    assert "| 200 | " in table and "| learning SPS | " in table
     assert table.split("\n\n", 1)[1] in proc.stdout  # the table it printed
     run_dir = lambda algo, seed: tmp_path / "runs" / f"{algo}__seed{seed}"
     assert all((run_dir(a, s) / "summary.json").exists() and (run_dir(a, s) / "evaluations.csv").exists()
@@ -376,16 +379,16 @@ def test_the_learning_check_runs_with_a_tiny_budget(tmp_path):
     # Interrupted in SAC seed 1 (no summary yet): a rerun redoes it, skips the finished runs, adds the new ones
     finished = (run_dir("OFETD3", 1) / "summary.json").stat().st_mtime_ns
     (run_dir("SAC", 1) / "summary.json").unlink()
-    proc = run_check(tmp_path, algos=("SAC", "OFETD3"), sac_seeds=(1, 2), td3_seeds=(1,))
+    proc = run_check(tmp_path, algos=("SAC", "OFETD3"), sac_seeds=(1, 2), td3_seeds=(1,), **tiny)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "OFETD3 seed 1: finished earlier, skipped" in proc.stdout and "OFETD3 seed 1 step" not in proc.stdout
-    assert "SAC seed 1 step 300" in proc.stdout and "SAC seed 2 step 300" in proc.stdout
+    assert "SAC seed 1 step 200" in proc.stdout and "SAC seed 2 step 200" in proc.stdout
     assert (run_dir("OFETD3", 1) / "summary.json").stat().st_mtime_ns == finished
     results = [(r["algo"], r["seed"]) for r in read_json(tmp_path / "sb3_check.json")["results"]]
     assert results == [("SAC", 1), ("OFETD3", 1), ("SAC", 2)]
     assert "| step | SAC s1 | SAC s2 | OFETD3 s1 |" in (tmp_path / "sb3_check.md").read_text()
 
     # Finished runs made with other settings are not mixed in: one line, before anything trains
-    proc = run_check(tmp_path, algos=("SAC", "TD3"), sac_seeds=(0,), td3_seeds=(1,), eval_episodes=3)
+    proc = run_check(tmp_path, algos=("SAC", "TD3"), sac_seeds=(0,), td3_seeds=(1,), eval_episodes=3, **tiny)
     assert proc.returncode != 0 and "SAC seed 0 step" not in proc.stdout  # SAC seed 0 would come first
     assert "TD3__seed1/summary.json was made with other settings: eval_episodes 2 (now 3)" in proc.stderr
