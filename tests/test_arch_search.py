@@ -64,8 +64,9 @@ def test_tiny_grid_end_to_end(tmp_path, search):
 def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, shared, searched):
     best = read_json(tmp_path / "out" / "best.json")  # any grid's best.json: GRID's
     for script in ("sac_ofe.py", "td3_ofe.py"):
-        # through `shared`: an architecture of tests/test_smoke.py's grid would be its run (GRID's best: densenet)
-        run_dir, _ = shared.run(*tiny_run(script, "Hopper-v4", *best["flags"]))
+        # a tiny run cut to 20 learning steps and its final evaluation (GRID's best, densenet, is none of
+        # tests/test_smoke.py's runs: nothing to share)
+        run_dir, _ = shared.run(*tiny_run(script, "Hopper-v4", *best["flags"], "--total-timesteps", "120"))
         config = read_json(run_dir / "config.json")["args"]
         assert (config["ofe_block"], config["ofe_layers"], config["ofe_activation"]) == \
             (best["block"], best["layers"], best["activation"])
@@ -73,8 +74,9 @@ def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, shared, searched):
 
 @pytest.mark.slow
 def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
-    cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *TINY, "--cache-dir", str(tmp_path / "cache"),
-           "--output-dir", str(tmp_path / "out")]
+    # 40 updates a run (the last of a flag counts): what is kept and redone is the same at TINY's 150
+    flags = [*TINY, "--updates", "40", "--cache-dir", str(tmp_path / "cache"), "--output-dir", str(tmp_path / "out")]
+    cmd = [sys.executable, os.path.join(ROOT, "arch_search.py"), *flags]
     scores = tmp_path / "out" / "scores.csv"
     # its progress line comes once a run's row is in scores.csv
     code, _, _ = signal_at(cmd, "[3/16]", signal.SIGKILL, env=dict(os.environ, PYTHONWARNINGS="ignore"))
@@ -82,7 +84,7 @@ def test_an_interrupted_search_resumes_where_it_stopped(tmp_path):
     before = read_csv(scores)
     assert 3 <= len(before) < 16, "the search was not interrupted"
 
-    rerun = run_script("arch_search.py", *TINY, "--cache-dir", tmp_path / "cache", "--output-dir", tmp_path / "out")
+    rerun = run_script("arch_search.py", *flags)
     assert re.search(rf"(?<!\d){len(before)} already in", rerun.stdout) and "(cached)" in rerun.stdout
     after = read_csv(scores)
     keys = [(r["block"], r["layers"], r["activation"], r["seed"]) for r in after]
