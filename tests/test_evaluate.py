@@ -93,7 +93,7 @@ def test_check_fails_in_one_line_when_model_pt_is_another_policy(runs, tmp_path)
 
 
 @pytest.mark.slow
-def test_scores_a_run_from_its_file_alone_with_the_saved_env_kwargs(runs):
+def test_scores_a_run_from_its_file_alone_with_the_saved_env_kwargs(runs, capsys):
     run_dir = runs["ant"]
     proc = run_script("evaluate.py", run_dir, "--episodes", "3", "--seed", "5", "--stochastic")
     result = read_json(run_dir / "evaluate.json")
@@ -101,8 +101,13 @@ def test_scores_a_run_from_its_file_alone_with_the_saved_env_kwargs(runs):
     assert result["env_id"] == "Ant-v4" and result["script"] == "sac_ofe.py" and math.isfinite(result["return_mean"])
     assert set(result) >= {"return_mean", "return_std", "length_mean", "model", "versions"}
     assert "Ant-v4, 3 episodes (stochastic)" in proc.stdout
-    again = run_script("evaluate.py", run_dir, "--episodes", "3", "--seed", "5", "--stochastic")
-    assert again.stdout == proc.stdout  # --seed seeds the sampling too
+    # the same main() again in this process, whose torch generator has drawn since it started: --seed seeds the
+    # sampling too
+    evaluate = load_script("evaluate.py")
+    torch.rand(7)
+    capsys.readouterr()
+    evaluate.main(evaluate.Args(str(run_dir), episodes=3, seed=5, stochastic=True))
+    assert capsys.readouterr().out == proc.stdout
 
 
 def one_error_line(proc):
@@ -113,19 +118,22 @@ def one_error_line(proc):
 
 @pytest.mark.slow
 def test_bad_runs_get_one_line(runs, tmp_path):
+    # the terminal's view of a refusal, once (a process): one line, status 1, no traceback
     assert "no model.pt" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
-    (tmp_path / "model.pt").write_bytes(b"not a model")
-    assert "cannot read" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
+    # the other refusals come from the same main(): its one-line SystemExit, in this process
+    evaluate = load_script("evaluate.py")
     model = torch.load(runs[("td3_ofe.py", ())] / "model.pt", weights_only=True)
-    gone = dict(model, args=dict(model["args"], env_id="Gone-v0"))
-    torch.save(gone, tmp_path / "model.pt")
-    assert "cannot make 'Gone-v0'" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
-    other = dict(model, actor={k: torch.zeros(3, *v.shape) for k, v in model["actor"].items()})
-    torch.save(other, tmp_path / "model.pt")
-    assert "another version" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
-    renamed = dict(model, args={**model["args"], "a_flag_of_the_future": 1})
-    torch.save(renamed, tmp_path / "model.pt")
-    assert "another version" in one_error_line(run_script("evaluate.py", tmp_path, check=False))
+    for saved, said in ((b"not a model", "cannot read"),
+                        (dict(model, args=dict(model["args"], env_id="Gone-v0")), "cannot make 'Gone-v0'"),
+                        (dict(model, actor={k: torch.zeros(3, *v.shape) for k, v in model["actor"].items()}),
+                         "another version"),
+                        (dict(model, args={**model["args"], "a_flag_of_the_future": 1}), "another version")):
+        if isinstance(saved, bytes):
+            (tmp_path / "model.pt").write_bytes(saved)
+        else:
+            torch.save(saved, tmp_path / "model.pt")
+        message = refusal(evaluate.main, evaluate.Args(str(tmp_path)))
+        assert message.startswith("evaluate.py: error: ") and said in message, message
 
 
 def decode(path):
@@ -152,7 +160,10 @@ def test_training_films_each_evaluation_and_evaluate_films_its_episodes(tmp_path
     assert sorted(os.listdir(run_dir / "videos")) == sorted(f"step{r['global_step']}.mp4" for r in rows)
     for r in rows:  # the evaluation's one episode: a frame after the reset and one a step
         assert decode(run_dir / "videos" / f"step{r['global_step']}.mp4")[0] == float(r["length_mean"]) + 1
-    run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video", "--video-dir", tmp_path / "films")
+    proc = run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video", "--video-dir", tmp_path / "films")
+    # what it says (one episode's "video: <path>" line: the docs' film example below)
+    assert " 2 episodes (deterministic)" in proc.stdout
+    assert f"videos: {tmp_path / 'films' / 'episode<i>.mp4'}, i = 0 to 1" in proc.stdout.splitlines()
     result = read_json(run_dir / "evaluate.json")
     assert result["videos"] == [str(tmp_path / "films" / f"episode{i}.mp4") for i in range(2)]
     assert sum(decode(path)[0] for path in result["videos"]) == 2 * (result["length_mean"] + 1)
@@ -264,11 +275,14 @@ def test_a_killed_run_is_scored_from_its_last_checkpoint_and_says_so(shared, tmp
         proc.stdout.splitlines()
     from_checkpoint = read_json(killed / "evaluate.json")
     assert from_checkpoint["checkpoint_step"] == 200 and from_checkpoint["model"] == str(killed / "checkpoint.pt")
-    run_script("evaluate.py", finished, "--episodes", "2")
+    # the finished run's score and the killed run's --check refusal: the same main() in this process
+    evaluate = load_script("evaluate.py")
+    evaluate.main(evaluate.Args(str(finished), episodes=2))
     from_model = read_json(finished / "evaluate.json")
     assert from_model["checkpoint_step"] is None and from_model["model"] == str(finished / "model.pt")
     assert from_checkpoint["return_mean"] == from_model["return_mean"]
-    assert "model.pt's policy" in one_error_line(run_script("evaluate.py", killed, "--check", check=False))
+    message = refusal(evaluate.main, evaluate.Args(str(killed), check=True))
+    assert message.startswith("evaluate.py: error: ") and "model.pt's policy" in message
 
 
 @pytest.mark.slow
@@ -280,22 +294,6 @@ def test_a_video_dir_under_a_file_is_refused_before_any_episode(tmp_path):
                                           check=False))
         assert error == f"evaluate.py: error: cannot write videos to {video_dir}: {tmp_path / 'a-file'} is a file " \
                         "(see --video-dir)"
-
-
-@pytest.mark.slow
-def test_one_episode_is_one_episode_and_the_video_is_named(tmp_path):
-    import imageio_ffmpeg  # noqa: F401  (the [video] extra is part of [dev]: a missing one fails, not skips)
-    if ru.video_backend():
-        pytest.fail(f"no headless rendering here: {ru.video_backend()}")
-    run_dir = tmp_path / "run"
-    run_script("ppo_ofe.py", "--output-dir", run_dir, *TINY_ARGS["ppo_ofe.py"], "--no-ofe", *SHORT_EPISODES)
-    proc = run_script("evaluate.py", run_dir, "--episodes", "1", "--capture-video")
-    lines = proc.stdout.splitlines()
-    assert any(" 1 episode (deterministic): return " in line for line in lines)
-    assert f"video: {run_dir / 'videos' / 'episode0.mp4'}" in lines and (run_dir / "videos" / "episode0.mp4").exists()
-    proc = run_script("evaluate.py", run_dir, "--episodes", "2", "--capture-video", "--video-dir", tmp_path / "v")
-    assert " 2 episodes (deterministic)" in proc.stdout
-    assert f"videos: {tmp_path / 'v' / 'episode<i>.mp4'}, i = 0 to 1" in proc.stdout.splitlines()
 
 
 DOC_PAGES = ["README.md"] + sorted(os.path.join("docs", p) for p in os.listdir(os.path.join(ROOT, "docs"))
@@ -338,6 +336,8 @@ def test_the_docs_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
         assert proc.returncode == 0, f"{line}:\n{proc.stderr[-2000:]}"
         out.append(proc.stdout)
     video = "runs/film-example/videos/episode0.mp4"
+    # one episode is one episode, and its video is named (two: test_training_films_each_evaluation_...'s)
+    assert any(" 1 episode (deterministic): return " in line for line in out[1].splitlines()), out[1]
     assert f"video: {video}" in out[1].splitlines() and (tmp_path / video).stat().st_size > 1000
     assert f"(`{video}`)" in open(os.path.join(ROOT, page)).read()  # where the page says it goes
 
