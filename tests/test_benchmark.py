@@ -60,8 +60,8 @@ def run_py(capfd, *args, check=True):
     return SimpleNamespace(returncode=code or 0, stdout=out, stderr=err)
 
 
-def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=False):
-    plan = [(m, s) for m in methods for s in (1, 2)]
+def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=False, seeds=(1, 2)):
+    plan = [(m, s) for m in methods for s in seeds]
     for method, seed in plan:
         run_dir = results / "Hopper-v4" / method / f"seed{seed}"
         rows = read_csv(run_dir / "evaluations.csv")
@@ -70,9 +70,9 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
         # every run writes one (at its first episode or rollout end from step 250 on); a finished run removes it
         assert (run_dir / "checkpoint.pt").exists() == kept, (method, seed)
     summary = pd.read_csv(results / "report.csv")
-    assert len(summary) == len(methods) and set(summary["seeds"]) == {2}
+    assert len(summary) == len(methods) and set(summary["seeds"]) == {len(seeds)}
     label = suites.METHODS[methods[0]].label
-    assert f"| Hopper-v4 | {label} | 2 | 400 |" in (results / "report.md").read_text()
+    assert f"| Hopper-v4 | {label} | {len(seeds)} | 400 |" in (results / "report.md").read_text()
     assert (results / "curves.png").stat().st_size > 10_000
     long = pd.read_csv(results / "evaluations_long.csv")
     assert len(long) == 2 * len(plan) and set(long["method"]) == {suites.METHODS[m].label for m in methods}
@@ -94,25 +94,26 @@ def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
 
 @pytest.mark.slow
 def test_smoke_suite_through_a_local_ray_instance(tmp_path):
-    # Two of the smoke suite's methods (an off-policy and the on-policy script): the local test above runs them all.
+    # Two of the smoke suite's methods (an off-policy and the on-policy script), one seed each: the local test above
+    # runs them all, on both seeds
     results, methods = tmp_path / "smoke", ("sac-ofe", "ppo-ofe")
-    proc = harness("--suite", "smoke", "--methods", *methods, "--results-dir", results, "--launcher", "ray",
-                   "--keep-checkpoints")
-    assert "4 to run" in proc.stdout and "submitted" in proc.stdout
-    check_smoke_results(results, methods, kept=True)
+    proc = harness("--suite", "smoke", "--methods", *methods, "--seeds", 1, "--results-dir", results, "--launcher",
+                   "ray", "--keep-checkpoints")
+    assert "2 to run" in proc.stdout and "submitted" in proc.stdout
+    check_smoke_results(results, methods, kept=True, seeds=(1,))
 
 
 @pytest.mark.slow
 def test_a_killed_harness_resumes_the_suite(tmp_path):
     results = tmp_path / "quick"
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac-ofe",
-           "--total-timesteps", "900", "--workers", "1", "--results-dir", str(results)]
+           "--total-timesteps", "700", "--workers", "1", "--results-dir", str(results)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     second = results / "Hopper-v4" / "sac-ofe" / "seed2"
     log = second / "log.txt"
     deadline = time.time() + 400
     # the evaluation of step 400 is past the first checkpoint (250-odd, at an episode's end) and before the second
-    while not (log.exists() and "step 400/900" in log.read_text()) and proc.poll() is None and time.time() < deadline:
+    while not (log.exists() and "step 400/700" in log.read_text()) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)  # the harness; its run dies with it
     proc.wait()
@@ -120,13 +121,13 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     rows = read_csv(second / "evaluations.csv")
     assert 250 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
 
-    again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 900, "--workers", 1,
+    again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 700, "--workers", 1,
                     "--results-dir", results)
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
     # each once: the row and the TensorBoard scalars the killed run wrote past its checkpoint are gone
-    assert steps == [200, 400, 600, 800, 900]  # the last off the grid: the final evaluation
-    # its time is the run's own over both invocations (the harness saw the second's only: 500-odd of its 900 steps)
+    assert steps == [200, 400, 600, 700]  # the last off the grid: the final evaluation
+    # its time is the run's own over both invocations (the harness saw the second's only: 400-odd of its 700 steps)
     summary = read_json(second / "run_summary.json")
     assert summary["seconds"] == round(float(read_csv(second / "evaluations.csv")[-1]["wall_time_s"]), 1)
     assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
@@ -246,17 +247,18 @@ def test_the_plan_gives_a_lone_run_its_whole_time_on_any_number_of_workers(tmp_p
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     results = tmp_path / "mixed"
     # a flag every run gets that Walker2d-v4 (17-d) takes and the script refuses on Hopper-v4 (11-d) when its run
-    # starts: the plan refuses what no run of a task could take (a discrete action space), not this
+    # starts: the plan refuses what no run of a task could take (a discrete action space), not this. 300 steps (the
+    # suite's 400 less 100 learning steps): evaluations at 200 and at the end
     proc = harness("--suite", "smoke", "--methods", "sac", "--seeds", 1, "--envs", "Walker2d-v4", "Hopper-v4",
-                   "--results-dir", results, "--", "--ofe-target-dim", "12", check=False)
+                   "--total-timesteps", 300, "--results-dir", results, "--", "--ofe-target-dim", "12", check=False)
     assert proc.returncode == 1
     assert "1 of 2 runs failed" in proc.stderr and "--ofe-target-dim must lie in [1, 11]" in proc.stderr
     assert len(read_csv(results / "Walker2d-v4" / "sac" / "seed1" / "evaluations.csv")) == 2
     failures = read_json(results / "summary.json")["failures"]
     assert list(failures) == ["Hopper-v4/sac/seed1"] and "[1, 11]" in failures["Hopper-v4/sac/seed1"]["log_tail"]
     # a later invocation that runs something else keeps the failure on record beside its own (empty) list
-    harness("--suite", "smoke", "--methods", "sac", "--seeds", 2, "--envs", "Walker2d-v4", "--results-dir", results,
-            "--", "--ofe-target-dim", "12")
+    harness("--suite", "smoke", "--methods", "sac", "--seeds", 2, "--envs", "Walker2d-v4", "--total-timesteps", 300,
+            "--results-dir", results, "--", "--ofe-target-dim", "12")
     summary = read_json(results / "summary.json")
     assert summary["failures"] == {} and list(summary["failures_so_far"]) == ["Hopper-v4/sac/seed1"]
     assert set(summary["durations_s"]) == {"Walker2d-v4/sac/seed1", "Hopper-v4/sac/seed1", "Walker2d-v4/sac/seed2"}
