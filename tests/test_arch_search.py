@@ -66,7 +66,8 @@ def test_best_json_is_accepted_by_the_rl_scripts(tmp_path, shared, searched):
     for script in ("sac_ofe.py", "td3_ofe.py"):
         # a tiny run cut to 20 learning steps and its final evaluation (GRID's best, densenet, is none of
         # tests/test_smoke.py's runs: nothing to share)
-        run_dir, _ = shared.run(*tiny_run(script, "Hopper-v4", *best["flags"], "--total-timesteps", "120"))
+        run_dir, _ = shared.run(*tiny_run(script, "Hopper-v4", *best["flags"], "--learning-starts", "100",
+                                          "--total-timesteps", "120"))
         config = read_json(run_dir / "config.json")["args"]
         assert (config["ofe_block"], config["ofe_layers"], config["ofe_activation"]) == \
             (best["block"], best["layers"], best["activation"])

@@ -32,7 +32,7 @@ def variant_run(variant):
     whose env kwargs must come back."""
     if variant == "ant":
         return ("sac_ofe.py", *TINY_ARGS["sac_ofe.py"], "--env-id", "Ant-v4", "--env-kwargs",
-                '{"use_contact_forces": true}', "--total-timesteps", "200")
+                '{"use_contact_forces": true}', "--learning-starts", "150", "--total-timesteps", "200")
     script, flags = variant
     if script == "ml_sac.py":
         return tiny_run(script, "Walker2d-v4", *flags, "--ml-size", "third")
