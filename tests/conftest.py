@@ -196,6 +196,22 @@ def run_in_process(script, *args):
     return {"returncode": 0, "stdout": out.getvalue(), "stderr": err.getvalue()}
 
 
+def smoke_suite(shared):
+    """(a copy of `benchmark/run.py --suite smoke --workers 2`'s results folder, its stdout): run once a session, for
+    tests/test_benchmark.py's end-to-end test and tests/test_store.py's fresh clone."""
+
+    def make(results):
+        proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke",
+                               "--results-dir", str(results), "--workers", "2"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=900, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        if proc.returncode:
+            raise AssertionError(f"run.py exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
+        return {"stdout": proc.stdout}
+
+    copy, result = shared.folder(["benchmark/run.py --suite smoke --workers 2"], make)
+    return copy, result["stdout"]
+
+
 @pytest.fixture(scope="session")
 def shared(request, tmp_path_factory):
     return Shared(tmp_path_factory, xdist_worker=hasattr(request.config, "workerinput"))

@@ -24,6 +24,7 @@ from conftest import (
     read_json,
     run_script,
     signal_at,
+    smoke_suite,
     tensorboard_tags,
     tiny_run,
 )
@@ -81,10 +82,9 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
 
 
 @pytest.mark.slow
-def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(tmp_path):
-    results = tmp_path / "smoke"
-    proc = harness("--suite", "smoke", "--results-dir", results, "--workers", 2)
-    assert "12 to run" in proc.stdout and "ETA" in proc.stdout
+def test_smoke_suite_end_to_end_and_a_second_time_does_no_work(shared):
+    results, stdout = smoke_suite(shared)  # a copy of the suite's folder, elsewhere on disk than where it ran
+    assert "12 to run" in stdout and "ETA" in stdout
     check_smoke_results(results)
     assert read_json(results / "summary.json")["failed"] == 0
     # their checkpoints removed, the finished runs still count as finished
@@ -106,8 +106,10 @@ def test_smoke_suite_through_a_local_ray_instance(tmp_path):
 @pytest.mark.slow
 def test_a_killed_harness_resumes_the_suite(tmp_path):
     results = tmp_path / "quick"
+    # small networks (what is killed and resumed is the harness's bookkeeping: any network goes through it)
+    small = ["--", "--ofe-layers", "2", "--ofe-units", "16", "--hidden-dim", "32"]
     cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac-ofe",
-           "--total-timesteps", "700", "--workers", "1", "--results-dir", str(results)]
+           "--total-timesteps", "700", "--workers", "1", "--results-dir", str(results), *small]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     second = results / "Hopper-v4" / "sac-ofe" / "seed2"
     log = second / "log.txt"
@@ -122,7 +124,7 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     assert 250 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
 
     again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 700, "--workers", 1,
-                    "--results-dir", results)
+                    "--results-dir", results, *small)
     assert "1 finished already, 1 to run" in again.stdout and "resume: Hopper-v4/sac-ofe/seed2" in again.stdout
     steps = [int(r["global_step"]) for r in read_csv(second / "evaluations.csv")]
     # each once: the row and the TensorBoard scalars the killed run wrote past its checkpoint are gone

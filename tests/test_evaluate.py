@@ -48,7 +48,9 @@ class Runs(dict):
         self.shared = shared
 
     def __missing__(self, variant):
-        self[variant] = self.shared.run(*variant_run(variant))[0]
+        # each script's default run is the fast loop's process (test_smoke.py's, test_ml_sac.py's); the others, as
+        # test_smoke.py trains its variants, in-process
+        self[variant] = self.shared.run(*variant_run(variant), process=variant != "ant" and not variant[1])[0]
         return self[variant]
 
 

@@ -9,7 +9,7 @@ from unittest import mock
 
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_script, signal_at, tensorboard_tags
+from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_in_process, run_script, signal_at, tensorboard_tags
 
 import run_utils as ru
 
@@ -57,7 +57,7 @@ def test_same_seed_gives_the_same_evaluations(shared, script):
     must not change a run either), and the longer run without checkpoints that an extended resume must match (what
     it does up to step 600 cannot depend on its budget of 800)."""
     a, b = longer(shared, script), reference(shared, script)
-    assert "resuming" not in shared.run(script, *RUNS[script], "--checkpoint-frequency", "300")[1].stdout
+    assert "resuming" not in shared.run(script, *RUNS[script], "--checkpoint-frequency", "300", process=False)[1].stdout
     assert len(results(b)) == 3 and results(b)[-1][4] != ""  # aux_loss is part of what must match
     # PPO scores a rollout's last step before that rollout's update, but the run's last after it (evaluate_if_due)
     same = 2 if script == "ppo_ofe.py" else 3
@@ -65,13 +65,15 @@ def test_same_seed_gives_the_same_evaluations(shared, script):
 
 
 def reference(shared, script):
-    """A copy of the script's run of RUNS, checkpoints every 300 steps, never interrupted: trained once a session."""
-    return shared.run(script, *RUNS[script], "--checkpoint-frequency", "300")[0]
+    """A copy of the script's run of RUNS, checkpoints every 300 steps, never interrupted: trained once a session, in
+    this process (what the kills and resumes compare needs no process of its own: only a kill does)."""
+    return shared.run(script, *RUNS[script], "--checkpoint-frequency", "300", process=False)[0]
 
 
 def longer(shared, script):
     """A copy of the script's run of RUNS extended to 800 steps, no checkpoints: trained once a session."""
-    return shared.run(script, *RUNS[script], "--checkpoint-frequency", "0", "--total-timesteps", "800")[0]
+    return shared.run(script, *RUNS[script], "--checkpoint-frequency", "0", "--total-timesteps", "800",
+                      process=False)[0]
 
 
 def killed(shared, script):
@@ -117,8 +119,9 @@ def test_resume_after_sigkill_continues_exactly(shared, script):
     # what the resume must drop: an evaluation row and TensorBoard scalars past the checkpoint
     assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400"]
     assert any(s > step for s, _ in tensorboard_tags(str(out))["charts/step_score"])
-    proc = run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
-    assert f"resuming from step {step} (the checkpoint's) to 600" in proc.stdout.splitlines()
+    # the resume in this process: its generators come from the checkpoint, not from a fresh interpreter's defaults
+    said = run_in_process(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
+    assert f"resuming from step {step} (the checkpoint's) to 600" in said["stdout"].splitlines()
 
     rows, tags, weights = everything_logged(out)
     assert [int(r["global_step"]) for r in rows] == [200, 400, 600]  # every evaluation exactly once, in order
@@ -140,7 +143,7 @@ def test_ctrl_c_ends_a_training_in_one_line_that_names_its_checkpoint(tmp_path):
     checkpoint = out / "checkpoint.pt"
     assert err.strip().splitlines()[-1] == (f"{script}: interrupted; the last good checkpoint is kept in {checkpoint}: "
                                             "--resume goes on from it")
-    run_script(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
+    run_in_process(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
     assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400", "600"]
 
 
@@ -191,10 +194,10 @@ def test_resume_extends_a_run_but_refuses_other_settings(shared, script):
     out = killed(shared, script)
     files = {name: (out / name).read_bytes() for name in ("checkpoint.pt", "evaluations.csv")}
     resume = [*RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume"]
-    proc = run_script(script, *resume, "--seed", "2", check=False)
-    assert proc.returncode != 0 and "--seed" in proc.stderr and "Traceback" not in proc.stderr
+    with pytest.raises(SystemExit, match=f"^{script}: error: [^\n]*--seed[^\n]*$"):  # one line
+        main(script, *resume, "--seed", "2")
     assert {name: (out / name).read_bytes() for name in files} == files  # refused before anything changed
-    run_script(script, *resume, "--total-timesteps", "800")  # past a second checkpoint (600 on)
+    run_in_process(script, *resume, "--total-timesteps", "800")  # past a second checkpoint (600 on)
     # the same as a run of 800 steps from the start
     (rows, tags, weights), (expected_rows, expected_tags, expected_weights) = map(everything_logged,
                                                                                  (out, longer(shared, script)))
@@ -380,9 +383,9 @@ def test_ppo_resumes_a_task_whose_state_cannot_be_saved_and_says_so(tmp_path):
              "--minibatch-size", "25", "--update-epochs", "1", "--ofe-batch-size", "32",
              "--ofe-pretrain-batch-size", "32", "--eval-frequency", "100",
              "--eval-episodes", "1", "--checkpoint-frequency", "100", "--threads", "1", "--output-dir", out]
-    run_script("ppo_ofe.py", *flags, "--total-timesteps", "150")
+    run_in_process("ppo_ofe.py", *flags, "--total-timesteps", "150")
     assert checkpoint_step(out) == 100
-    proc = run_script("ppo_ofe.py", *flags, "--total-timesteps", "400", "--resume")
-    assert "resume: this task's state cannot be saved, so its episodes start again" in proc.stderr
+    said = run_in_process("ppo_ofe.py", *flags, "--total-timesteps", "400", "--resume")
+    assert "resume: this task's state cannot be saved, so its episodes start again" in said["stderr"]
     assert [int(r["global_step"]) for r in read_csv(out / "evaluations.csv")] == [100, 200, 300, 400]
     assert tensorboard_tags(str(out))["charts/episodic_length"] == [(300, 200.0)]  # begun again at step 100

@@ -36,9 +36,9 @@ CASES = [case if case[1:] == ("Hopper-v4", "ofe") else pytest.param(*case, marks
 
 @pytest.mark.parametrize("script,env_id,name", CASES)
 def test_smoke(shared, script, env_id, name):
-    # the fast loop's run of each script is a process of its own, as a person starts it, and so is the raw run that
-    # tests/test_evaluate.py reads too; the others run in-process (a flag's path through the code needs no process)
-    process = env_id == "Hopper-v4" and name in ("ofe", "raw")
+    # the fast loop's run of each script is a process of its own, as a person starts it; the others run in-process
+    # (a flag's path through the code needs no process); tests/test_evaluate.py reads both kinds
+    process = (env_id, name) == ("Hopper-v4", "ofe")
     out, proc = shared.run(*tiny_run(script, env_id, *FLAGS[name]), process=process)
     assert "step 300/300" in proc.stdout
 

@@ -10,7 +10,7 @@ import sys
 
 import pandas as pd
 import pytest
-from conftest import ROOT, read_json
+from conftest import ROOT, read_json, smoke_suite
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
@@ -46,26 +46,26 @@ def test_git_keeps_the_small_files_of_a_run_and_nothing_else():
 
 
 @pytest.mark.slow
-def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
-    flags = ("--suite", "smoke", "--methods", "ppo", "--seeds", 1)
-    done = tmp_path / "ran"
-    harness(*flags, "--results-dir", done)
-    run_dir = done / "Hopper-v4" / "ppo" / "seed1"
+def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path, shared):
+    flags = ("--suite", "smoke", "--methods", "ppo-ofe", "--seeds", 1)
+    done, _ = smoke_suite(shared)  # the harness's smoke suite (tests/test_benchmark.py's end-to-end test's)
+    run_dir = done / "Hopper-v4" / "ppo-ofe" / "seed1"
     summary = read_json(run_dir / "run_summary.json")
     assert summary["seconds"] > 0 and summary["steps"] == 400
     kl = summary["scalars"]["losses/approx_kl"]
-    assert kl["last_step"] == 400 and kl["points"] == 4 and kl["mean"] > 0  # one point per rollout of 100 steps
+    # one point per rollout of 100 steps after the random phase of 200
+    assert kl["last_step"] == 400 and kl["points"] == 2 and kl["mean"] > 0
 
     # what a clone of the repository holds: the stored files alone, elsewhere on disk
     clone = tmp_path / "clone"
-    (clone / "Hopper-v4" / "ppo" / "seed1").mkdir(parents=True)
+    (clone / "Hopper-v4" / "ppo-ofe" / "seed1").mkdir(parents=True)
     # a run that finished without a run_summary.json (a harness of before) gets one from store.py
     (run_dir / "run_summary.json").rename(tmp_path / "by_harness.json")
     store.main(store.Args((str(done),)))
     by_store, by_harness = read_json(run_dir / "run_summary.json"), read_json(tmp_path / "by_harness.json")
     assert by_store["scalars"] == by_harness["scalars"] and 0 < by_store["seconds"] <= by_harness["seconds"]
     for name in STORED:
-        shutil.copy(run_dir / name, clone / "Hopper-v4" / "ppo" / "seed1" / name)
+        shutil.copy(run_dir / name, clone / "Hopper-v4" / "ppo-ofe" / "seed1" / name)
     again = harness(*flags, "--results-dir", clone)
     assert "1 finished already, 0 to run" in again.stdout and "start:" not in again.stdout
     assert len(pd.read_csv(clone / "report.csv")) == 1
@@ -76,11 +76,11 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path):
     assert stats[0]["score"] == curve["return_mean"].iloc[1:].mean() and stats[0]["last_step"] == 400
 
     # a suite whose command for the run has changed runs it again
-    meta = read_json(clone / "Hopper-v4" / "ppo" / "seed1" / "run.json")
+    meta = read_json(clone / "Hopper-v4" / "ppo-ofe" / "seed1" / "run.json")
     meta["command"] = [*meta["command"], "--gamma", "0.9"]
-    (clone / "Hopper-v4" / "ppo" / "seed1" / "run.json").write_text(json.dumps(meta))
+    (clone / "Hopper-v4" / "ppo-ofe" / "seed1" / "run.json").write_text(json.dumps(meta))
     plan = harness(*flags, "--results-dir", clone, "--dry-run")
-    assert "0 finished already, 1 to run" in plan.stdout and "# Hopper-v4/ppo/seed1: changed" in plan.stdout
+    assert "0 finished already, 1 to run" in plan.stdout and "# Hopper-v4/ppo-ofe/seed1: changed" in plan.stdout
 
 
 def test_the_same_run_wherever_the_repository_lies():
