@@ -196,18 +196,20 @@ def run_in_process(script, *args):
     return {"returncode": 0, "stdout": out.getvalue(), "stderr": err.getvalue()}
 
 
+def harness(*args, check=True, timeout=900):
+    """benchmark/run.py on these flags, a process of its own: the finished process (check: one that exited 0)."""
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout,
+                          env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    if check and proc.returncode != 0:
+        raise AssertionError(f"run.py exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
 def smoke_suite(shared):
     """(a copy of `benchmark/run.py --suite smoke --workers 2`'s results folder, its stdout): run once a session, for
     tests/test_benchmark.py's end-to-end test and tests/test_store.py's fresh clone."""
-
-    def make(results):
-        proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke",
-                               "--results-dir", str(results), "--workers", "2"], cwd=ROOT, capture_output=True,
-                              text=True, timeout=900, env=dict(os.environ, PYTHONWARNINGS="ignore"))
-        if proc.returncode:
-            raise AssertionError(f"run.py exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
-        return {"stdout": proc.stdout}
-
+    make = lambda results: {"stdout": harness("--suite", "smoke", "--results-dir", results, "--workers", 2).stdout}
     copy, result = shared.folder(["benchmark/run.py --suite smoke --workers 2"], make)
     return copy, result["stdout"]
 

@@ -19,6 +19,7 @@ import tyro
 from conftest import (
     ROOT,
     TINY_ARGS,
+    harness,
     load_script,
     read_csv,
     read_json,
@@ -33,15 +34,6 @@ sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
 import run as harness_module  # noqa: E402
 import suites  # noqa: E402
-
-
-def harness(*args, check=True, timeout=900):
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout,
-                          env=dict(os.environ, PYTHONWARNINGS="ignore"))
-    if check and proc.returncode != 0:
-        raise AssertionError(f"run.py exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
-    return proc
 
 
 def run_py(capfd, *args, check=True):

@@ -10,7 +10,7 @@ import sys
 
 import pandas as pd
 import pytest
-from conftest import ROOT, read_json, smoke_suite
+from conftest import ROOT, harness, read_json, smoke_suite
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
@@ -18,13 +18,6 @@ import store  # noqa: E402
 import update_stats  # noqa: E402
 
 STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json")
-
-
-def harness(*args):
-    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONWARNINGS="ignore"))
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-    return proc
 
 
 def test_git_keeps_the_small_files_of_a_run_and_nothing_else():
