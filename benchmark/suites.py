@@ -126,11 +126,13 @@ SUITES = {
     # 300k): the paper's depth, 10k random steps, 10k pre-training updates, an evaluation of 10 episodes every 5k
     # steps; actual score over the last 50k steps.
     "medium": Suite("SAC (OFE) against SAC on Walker2d-v4 and Ant-v4 (111-d), 300k steps, 3 seeds",
-                    ("Walker2d-v4", "Ant-v4"), ("sac-ofe", "sac"), 3, 300_000, window=50_000),
+                    ("Walker2d-v4", "Ant-v4"), ("sac-ofe", "sac"), 3, 300_000, window=50_000,
+                    checkpoint_frequency=10_000),
     # Issue 39, item 2: the fixed temperature of short-alpha moved Ant's ratio at 50k (0.60 tuned, 0.99 fixed), so
     # the fixed pair runs to 300k too; after `medium`, the scripts' default
     "medium-alpha": Suite("SAC (OFE) against SAC with alpha fixed at 0.2 on Walker2d-v4 and Ant-v4 (111-d), 300k steps",
-                          ("Walker2d-v4", "Ant-v4"), ("sac-ofe-alpha0.2", "sac-alpha0.2"), 3, 300_000, window=50_000),
+                          ("Walker2d-v4", "Ant-v4"), ("sac-ofe-alpha0.2", "sac-alpha0.2"), 3, 300_000, window=50_000,
+                          checkpoint_frequency=10_000),
     "ppo": Suite("PPO (OFE) against PPO on Hopper-v4, Walker2d-v4 and HalfCheetah-v4, 300k steps: about 6 CPU-hours",
                  ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
     "ppo-diagnosis": Suite("PPO (OFE) on Hopper-v4: frozen features, standardised features, a smaller step; 150k steps",
