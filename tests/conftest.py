@@ -48,7 +48,7 @@ FAST_LOOP_RUNS = {
     "td3_ofe.py": "tests/test_smoke.py::test_smoke[td3_ofe.py-Hopper-v4-ofe]",
     "ppo_ofe.py": "tests/test_smoke.py::test_smoke[ppo_ofe.py-Hopper-v4-ofe]",
     "ml_sac.py": "tests/test_ml_sac.py::test_smoke[Walker2d-v4-third]",
-    "arch_search.py": "tests/test_arch_search.py::test_tiny_grid_end_to_end",
+    "arch_search.py": "tests/test_arch_search.py::test_tiny_grid_end_to_end[1]",
 }
 
 
@@ -86,8 +86,11 @@ def pytest_collection_modifyitems(config, items):
 
 
 def load_script(script):
-    """Import a top-level script as a module (its main() does not run)."""
-    return importlib.import_module(script[: -len(".py")])
+    """Import a top-level script, or benchmark/<tool>.py, as a module (its main() does not run)."""
+    folder, name = os.path.split(script[: -len(".py")])
+    if folder and os.path.join(ROOT, folder) not in sys.path:  # the harness's tools import each other by name
+        sys.path.insert(0, os.path.join(ROOT, folder))
+    return importlib.import_module(name)
 
 
 def ignores(pid, signum):

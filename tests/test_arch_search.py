@@ -40,9 +40,12 @@ def searched(tmp_path, shared, search):
     return search
 
 
-def test_tiny_grid_end_to_end(tmp_path, search):
-    # the last of a flag counts: 8 runs of 40 updates (2 blocks x 2 activations x 2 seeds), for the fast loop
-    proc = search("--workers", "2", "--updates", "40", "--layers", "2")
+# one worker trains in the search's own process (the fast loop's); two, in a pool of fresh interpreters (~3 s each to
+# start: the whole suite's)
+@pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])
+def test_tiny_grid_end_to_end(tmp_path, search, workers):
+    # the last of a flag counts: 8 runs of 40 updates (2 blocks x 2 activations x 2 seeds)
+    proc = search("--workers", workers, "--updates", "40", "--layers", "2")
     out = tmp_path / "out"
     rows = read_csv(out / "scores.csv")
     assert len(rows) == 8 and list(rows[0]) == list(arch.FIELDS)

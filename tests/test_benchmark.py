@@ -39,7 +39,7 @@ import suites  # noqa: E402
 def run_py(capfd, *args, check=True):
     """benchmark/run.py's main on these flags in this process, as harness() gives back its process: for the plan
     (a dry run, or a refusal before any run starts), which needs no process of its own (test_a_plan_piped_into_head
-    and test_a_results_dir_that_cannot_be_made run it as a person does)."""
+    runs it as a person does)."""
     capfd.readouterr()
     try:
         code = harness_module.main(harness_module.parse(list(map(str, args))))
@@ -164,7 +164,10 @@ except KeyboardInterrupt:
 """
 
 
-@pytest.mark.parametrize("group", [True, False], ids=["terminal's Ctrl-C", "SIGINT to the harness alone"])
+# the fast loop sends the terminal's Ctrl-C; the whole suite also a SIGINT to the harness alone (~4 s: its runs wait out
+# their own line's grace)
+@pytest.mark.parametrize("group", [True, pytest.param(False, marks=pytest.mark.slow)],
+                         ids=["terminal's Ctrl-C", "SIGINT to the harness alone"])
 def test_ctrl_c_lets_each_run_end_in_its_own_line(tmp_path, group):
     dirs = [tmp_path / "a", tmp_path / "b"]
     for d in dirs:
@@ -266,6 +269,7 @@ def planned(stdout):
     return [shlex.split(line) for line in lines[1::2]]
 
 
+@pytest.mark.slow  # a fresh interpreter and a pipe (~4 s): the whole suite's
 def test_a_plan_piped_into_head_ends_without_a_traceback():
     proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "paper",
                              "--dry-run"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -446,12 +450,6 @@ def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path, capfd):
                        tmp_path / "suite")
         assert "# Hopper-v4/sac-ofe/seed1: running" in proc.stdout
         assert "0 finished already, 1 running in another process (left to it), 1 to run" in proc.stdout
-        # a second training into it, as a harness would start it: one line, and nothing of the first replaced
-        proc = run_script("sac_ofe.py", "--env-id", "Hopper-v4", *TINY_ARGS["sac_ofe.py"], "--output-dir", run_dir,
-                          "--overwrite", check=False)
-        assert proc.returncode == 1 and "Traceback" not in proc.stderr
-        assert f"{run_dir} is being written by another training: let it finish" in proc.stderr
-        assert (run_dir / "checkpoint.pt").read_bytes() == b"x"
     finally:
         ru.release_run_lock(str(run_dir))
     assert harness_module.status(run) == "resumable"
@@ -464,6 +462,24 @@ def test_a_run_that_another_process_is_training_is_left_to_it(tmp_path, capfd):
     with pytest.raises(SystemExit):
         refused_main()
     assert not harness_module.running_elsewhere(str(run_dir)) and not ru._held_locks
+
+
+@pytest.mark.slow  # a training of its own (~4 s): the whole suite's
+def test_a_second_training_into_a_directory_being_written_is_refused_in_one_line(tmp_path):
+    import run_utils as ru
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "checkpoint.pt").write_bytes(b"x")
+    ru.hold_run_lock(str(run_dir))  # this test's process is the training that writes it
+    try:  # a second training into it, as a harness would start it: one line, and nothing of the first replaced
+        proc = run_script("sac_ofe.py", "--env-id", "Hopper-v4", *TINY_ARGS["sac_ofe.py"], "--output-dir", run_dir,
+                          "--overwrite", check=False)
+        assert proc.returncode == 1 and "Traceback" not in proc.stderr
+        assert f"{run_dir} is being written by another training: let it finish" in proc.stderr
+        assert (run_dir / "checkpoint.pt").read_bytes() == b"x"
+    finally:
+        ru.release_run_lock(str(run_dir))
 
 
 def test_a_run_that_another_process_takes_up_after_the_plan_is_skipped_when_its_turn_comes(tmp_path, capsys):
@@ -539,8 +555,8 @@ def test_the_plan_refuses_what_cannot_run(tmp_path, capfd):
     assert os.listdir(tmp_path) == ["a-file"]
 
 
-def test_a_results_dir_that_cannot_be_made_is_one_line_before_any_run():
-    proc = harness("--suite", "smoke", "--results-dir", "/proc/ofenet-no-such/results", check=False)
+def test_a_results_dir_that_cannot_be_made_is_one_line_before_any_run(capfd):
+    proc = run_py(capfd, "--suite", "smoke", "--results-dir", "/proc/ofenet-no-such/results", check=False)
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
     assert errors == ["run.py: error: cannot create --results-dir /proc/ofenet-no-such/results: No such file or "

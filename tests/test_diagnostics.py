@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 import tyro
-from conftest import TINY_ARGS, load_script, tensorboard_tags
+from conftest import load_script, tensorboard_tags, tiny_run
 
 import run_utils as ru
 
@@ -59,11 +59,9 @@ def test_diagnose_gives_the_held_out_aux_loss_and_q_beside_the_return_that_follo
 
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", "td3_ofe.py"])
-def test_a_run_logs_the_diagnostics_and_the_update_statistics(script, tmp_path):
-    m = load_script(script)
-    args = tyro.cli(m.Args, args=[*TINY_ARGS[script], "--output-dir", str(tmp_path / "run")],
-                    config=(tyro.conf.FlagCreatePairsOff,))
-    tags = tensorboard_tags(m.main(args))
+def test_a_run_logs_the_diagnostics_and_the_update_statistics(script, shared):
+    run_dir, _ = shared.run(*tiny_run(script))  # tests/test_smoke.py's run, trained once a session
+    tags = tensorboard_tags(str(run_dir))
     for tag in ("diagnostics/heldout_aux_loss", "diagnostics/q_eval", "diagnostics/return_eval"):
         assert [s for s, _ in tags[tag]] == [150, 300]  # at each evaluation after learning began, and the end
     if script == "sac_ofe.py":  # SAC's policy has an entropy

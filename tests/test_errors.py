@@ -147,7 +147,9 @@ MUJOCO_GL_ERROR = ("error: MUJOCO_GL='bogus' is not a MuJoCo rendering backend: 
                    "glfw (with a display), or unset it")
 
 
-@pytest.mark.parametrize("script", ["sac_ofe.py", pytest.param("ppo_ofe.py", marks=pytest.mark.slow)])
+# MuJoCo reads MUJOCO_GL once, at import: a fresh interpreter each, so the whole suite's (-m "not slow" leaves them out)
+@pytest.mark.slow
+@pytest.mark.parametrize("script", ["sac_ofe.py", "ppo_ofe.py"])
 def test_an_unknown_mujoco_gl_is_named_in_one_line(tmp_path, monkeypatch, script):
     monkeypatch.setenv("MUJOCO_GL", "bogus")  # MuJoCo reads it once, at import: a fresh process each
     proc = run_script(script, "--output-dir", tmp_path / "run", *TINY_ARGS[script], check=False)
@@ -156,6 +158,7 @@ def test_an_unknown_mujoco_gl_is_named_in_one_line(tmp_path, monkeypatch, script
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_evaluate_blames_mujoco_gl_not_the_model(tmp_path, monkeypatch):
     import dataclasses
 
@@ -171,6 +174,9 @@ def test_evaluate_blames_mujoco_gl_not_the_model(tmp_path, monkeypatch):
     assert [line for line in proc.stderr.splitlines() if "error:" in line] == [f"evaluate.py: {MUJOCO_GL_ERROR}"]
 
 
+# the terminal's view of a refusal in a fresh interpreter (~4 s each): the fast loop holds it once, in
+# test_the_command_line_shows_the_line_and_exits_non_zero, and these refusals in-process, below
+@pytest.mark.slow
 @pytest.mark.parametrize("script", ["arch_search.py", "benchmark/throughput.py"])
 def test_negative_threads_in_the_other_scripts_are_one_line(tmp_path, script):
     proc = run_script(script, "--threads", "-1", "--output-dir" if script == "arch_search.py" else "--output",
@@ -230,23 +236,25 @@ def test_a_seed_at_numpys_bound_is_taken(tmp_path):
     assert load_script("sac_ofe.py").check_args(args) == {}
 
 
-# (the flag, where the NaN is put in, what the line names); --log-frequency 1000 is past the run's 300 steps: the
+# The in-process runs below learn for 20 steps (201 to 220), not the tiny run's 100: an update is most of their time
+SHORT = ["--total-timesteps", "220"]
+# (the flag, where the NaN is put in, what the line names); --log-frequency 1000 is past the run's 220 steps: the
 # checks at the logs never run, so the checkpoint's and model.pt's own checks are the ones that refuse
-NAN_AT = {"weights": ("actor", "non-finite actor weights (fc1.weight) at step 300; no checkpoint was written"),
-          "loss": ("qf_loss", "non-finite qf_loss (nan) by step 300; no checkpoint was written")}
+NAN_AT = {"weights": ("actor", "non-finite actor weights (fc1.weight) at step 220; no checkpoint was written"),
+          "loss": ("qf_loss", "non-finite qf_loss (nan) by step 220; no checkpoint was written")}
 
 
 @pytest.mark.parametrize("where", sorted(NAN_AT))
 def test_a_run_that_ends_non_finite_writes_no_model(tmp_path, monkeypatch, where):
     import torch
 
-    m, args = parse("sac_ofe.py", ["--log-frequency", "1000"], tmp_path)
+    m, args = parse("sac_ofe.py", ["--log-frequency", "1000", *SHORT], tmp_path)
     update, (name, expected), updates = m.Agent.update, NAN_AT[where], []
 
-    def poisoned(agent, batch):  # the last update (of 100: steps 201 to 300) turns NaN
+    def poisoned(agent, batch):  # the last update (of 20: steps 201 to 220) turns NaN
         out = update(agent, batch)
         updates.append(1)
-        if len(updates) == 100:
+        if len(updates) == 20:
             if where == "weights":
                 with torch.no_grad():
                     agent.actor.fc1.weight[0, 0] = float("nan")
@@ -282,7 +290,7 @@ def test_a_start_that_failed_leaves_nothing_that_blocks_the_same_folder(tmp_path
     command runs in the same --output-dir without --overwrite."""
     import run_utils as ru
 
-    m, args = parse("sac_ofe.py", [], tmp_path)
+    m, args = parse("sac_ofe.py", SHORT, tmp_path)
     make_env, calls = ru.make_env, []
 
     def second_fails(*a, **k):
@@ -305,7 +313,8 @@ def test_a_start_that_failed_leaves_nothing_that_blocks_the_same_folder(tmp_path
 
 
 # the command line's own promise, in a fresh interpreter: one line, status 1, no traceback (before: math.log's
-# "math domain error" and torch's "Invalid learning rate" in a worker, each a traceback)
+# "math domain error" and torch's "Invalid learning rate" in a worker, each a traceback); in-process below
+@pytest.mark.slow
 @pytest.mark.parametrize("script,flags,line", [
     ("sac_ofe.py", [*TINY_ARGS["sac_ofe.py"], "--alpha", "0"], "--alpha must be positive and finite, not 0.0"),
     ("arch_search.py", ["--learning-rate", "-1", "--train-transitions", "300", "--test-transitions", "100"],
@@ -315,3 +324,21 @@ def test_numbers_that_gave_tracebacks_are_one_line_on_the_command_line(tmp_path,
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
     assert [e for e in proc.stderr.splitlines() if "error:" in e] == [f"{script}: error: {line}"]
     assert not (tmp_path / "run").exists()
+
+
+# The refusals of the other scripts' fresh interpreters above, made in this worker: the message and that nothing
+# was written (-m "not slow" runs these; the whole suite both)
+@pytest.mark.parametrize("script,flags,line", [
+    ("arch_search.py", ["--threads", "-1"], "--threads must be positive, not -1"),
+    ("arch_search.py", ["--learning-rate", "-1", "--train-transitions", "300", "--test-transitions", "100"],
+     "--learning-rate must be positive and finite, not -1.0"),
+    ("benchmark/throughput.py", ["--threads", "-1"], "--threads must be positive, not -1")])
+def test_the_other_scripts_refuse_bad_numbers_in_one_line(tmp_path, script, flags, line):
+    import run_utils as ru
+
+    m = load_script(script)
+    out = ["--output-dir" if script == "arch_search.py" else "--output", str(tmp_path / "out")]
+    with pytest.raises(SystemExit) as exit_info:
+        m.main(ru.cli(m.Args, args=[*flags, *out]))
+    assert str(exit_info.value) == f"{os.path.basename(script)}: error: {line}"
+    assert not (tmp_path / "out").exists()

@@ -66,18 +66,22 @@ FAST = [("sac_ofe.py", ())]  # what -m "not slow" checks: an off-policy run (PPO
                          ids=lambda v: v[0] + "".join(v[1]))
 def test_check_replays_the_last_evaluation_exactly(runs, variant, capsys):
     run_dir = runs[variant]
-    if variant in FAST:  # the command line, as a person types it
-        said = run_script("evaluate.py", run_dir, "--check").stdout
-    else:  # the other scripts' runs: the same main() in this process (a process each added only its start)
-        evaluate = load_script("evaluate.py")
-        evaluate.main(evaluate.Args(str(run_dir), check=True))
-        said = capsys.readouterr().out
+    evaluate = load_script("evaluate.py")  # main() in this process: a process added only its start (~4 s; below)
+    evaluate.main(evaluate.Args(str(run_dir), check=True))
+    said = capsys.readouterr().out
     last = read_csv(run_dir / "evaluations.csv")[-1]
     result = read_json(run_dir / "evaluate.json")
     assert result["check"] == {"global_step": int(last["global_step"]), "csv_return_mean": last["return_mean"],
                                "replayed_return_mean": last["return_mean"], "match": True}
     assert result["seeds"] == [ru.seed_for(1, 1, int(last["global_step"]), i) for i in range(2)]
     assert "check passed" in said
+
+
+@pytest.mark.slow  # a fresh interpreter: the whole suite's
+def test_check_on_the_command_line_as_a_person_types_it(runs):
+    run_dir = runs[("sac_ofe.py", ())]
+    proc = run_script("evaluate.py", run_dir, "--check")
+    assert "check passed" in proc.stdout and read_json(run_dir / "evaluate.json")["check"]["match"]
 
 
 def test_check_fails_in_one_line_when_model_pt_is_another_policy(runs, tmp_path):
@@ -88,10 +92,12 @@ def test_check_fails_in_one_line_when_model_pt_is_another_policy(runs, tmp_path)
     other.mkdir()
     torch.save(model, other / "model.pt")
     (other / "evaluations.csv").write_text((run_dir / "evaluations.csv").read_text())
-    proc = run_script("evaluate.py", other, "--check", check=False)
-    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
-    assert proc.returncode == 1 and "Traceback" not in proc.stderr and len(errors) == 1
-    assert "off by" in errors[0] and not read_json(other / "evaluate.json")["check"]["match"]
+    evaluate = load_script("evaluate.py")
+    with pytest.raises(SystemExit) as exit_info:  # the refusal's one line (on the command line: status 1)
+        evaluate.main(evaluate.Args(str(other), check=True))
+    error = str(exit_info.value)
+    assert error.startswith("evaluate.py: error: ") and "off by" in error and "\n" not in error
+    assert not read_json(other / "evaluate.json")["check"]["match"]
 
 
 @pytest.mark.slow

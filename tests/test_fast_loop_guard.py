@@ -66,6 +66,7 @@ def test_a_file_picked_by_node_id_beside_another_file_whole_is_checked_only_ther
     assert ML_SAC.startswith("tests/test_ml_sac.py::")
 
 
+@pytest.mark.slow  # a pytest of its own, which imports every test module (~8 s): the whole suite's
 def test_pytest_runs_the_node_ids_of_the_issue():
     """Issue 40's two commands, as a developer types them (they exited 4): collected, exit 0."""
     proc = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n", "0", "-p", "no:cacheprovider",

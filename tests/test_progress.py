@@ -1,6 +1,7 @@
 """A run says what it is doing: pre-training in tenths, a line at least every PROGRESS_S seconds while learning, and
 a last line that says where model.pt is and how to score it (issue 41, item 2)."""
 
+import os
 import re
 
 import pytest
@@ -22,18 +23,29 @@ def train(script, tmp_path, capsys, *flags):
     return run_dir, capsys.readouterr().out.splitlines()
 
 
-# the fast loop runs SAC's and PPO's, the off-policy loop and the on-policy one (TD3's main is SAC's; ML-SAC's calls
-# the same Run.pretrain)
+# Each script's tiny run as tests/test_smoke.py and tests/test_ml_sac.py train it (once a session, a process each):
+# its stdout is what a person sees. The fast loop reads SAC's and PPO's, the off-policy loop and the on-policy one
+# (TD3's main is SAC's; ML-SAC's calls the same Run.pretrain)
+TINY_RUNS = {"sac_ofe.py": tiny_run("sac_ofe.py"), "td3_ofe.py": tiny_run("td3_ofe.py"),
+             "ppo_ofe.py": tiny_run("ppo_ofe.py"),
+             "ml_sac.py": tiny_run("ml_sac.py", "Walker2d-v4", "--ml-size", "third")}
 FAST = ("sac_ofe.py", "ppo_ofe.py")
 
 
 @pytest.mark.parametrize("script", [s if s in FAST else pytest.param(s, marks=pytest.mark.slow) for s in SCRIPTS])
-def test_pretraining_prints_each_tenth_and_the_run_ends_with_its_model_and_evaluate_command(script, tmp_path, capsys):
-    run_dir, lines = train(script, tmp_path, capsys, PRETRAIN.get(script, "--ofe-pretrain-steps"), "40")
-    progress = [int(m.group(1)) for line in lines if (m := re.match(r"pre-training .*: (\d+)/40 updates", line))]
-    assert progress == [4, 8, 12, 16, 20, 24, 28, 32, 36]  # the last tenth is the "pre-trained" line itself
-    assert any(line.startswith("pre-trained ") and " 40 updates" in line for line in lines)
-    assert lines[-1] == f"done: {run_dir}/model.pt; score it again with: python evaluate.py {run_dir}"
+def test_pretraining_prints_each_tenth_and_the_run_ends_with_its_model_and_evaluate_command(script, shared):
+    run_dir, proc = shared.run(*TINY_RUNS[script])
+    updates = int(TINY_ARGS[script][TINY_ARGS[script].index(PRETRAIN.get(script, "--ofe-pretrain-steps")) + 1])
+    lines = proc.stdout.splitlines()
+    progress = [int(m.group(1)) for line in lines
+                if (m := re.match(rf"pre-training .*: (\d+)/{updates} updates", line))]
+    # the last tenth is the "pre-trained" line itself
+    assert updates == 20 and progress == [2, 4, 6, 8, 10, 12, 14, 16, 18]
+    assert any(line.startswith("pre-trained ") and f" {updates} updates" in line for line in lines)
+    # the run trained in the shared cache's folder (run_dir is a copy of it): the line names that folder's model.pt
+    done = re.fullmatch(r"done: (\S+)/model\.pt; score it again with: python evaluate\.py (\S+)", lines[-1])
+    assert done and done.group(1) == done.group(2) and os.path.isfile(os.path.join(done.group(1), "model.pt"))
+    assert os.path.basename(done.group(1)) == run_dir.name == "run"
 
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", pytest.param("ppo_ofe.py", marks=pytest.mark.slow)])
@@ -47,5 +59,5 @@ def test_learning_prints_a_line_when_none_came_for_progress_s(script, tmp_path, 
 
 
 def test_no_heartbeat_while_lines_come_often(shared):
-    _, proc = shared.run(*tiny_run("sac_ofe.py"))  # tests/test_smoke.py's run
+    _, proc = shared.run(*TINY_RUNS["sac_ofe.py"])
     assert not [line for line in proc.stdout.splitlines() if re.match(r"step \d+/300 \| \d+ SPS \| ETA ", line)]

@@ -251,18 +251,16 @@ def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
         main(script, *RUNS[script], "--output-dir", out, "--resume")
 
 
-# the fast loop checks an off-policy script; every script guards through run_utils.py's loss logger
-@pytest.mark.parametrize("script", [s if s == "sac_ofe.py" else pytest.param(s, marks=pytest.mark.slow)
-                                    for s in sorted(RUNS)])
+# in-process (a second or less each: the huge learning rate ends them early), so every script in the fast loop
+@scripts
 def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script):
     """Checkpoints every 50 steps: the off-policy scripts write some in the random phase, before the huge learning rate
     can do harm; PPO's first would come at the end of its first rollout, which already fails."""
     out = tmp_path / "run"
-    proc = run_script(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "50",
-                      "--output-dir", out, check=False)
-    assert proc.returncode != 0 and "Traceback" not in proc.stderr
-    last = proc.stderr.strip().splitlines()[-1]
-    assert "non-finite" in last and "step" in last, proc.stderr
+    with pytest.raises(SystemExit) as exit_info:  # in-process: the refusal's line is the SystemExit's message
+        main(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "50", "--output-dir", out)
+    last = str(exit_info.value)
+    assert last.startswith(f"{script}: error: non-finite") and "step" in last and "\n" not in last, last
     if script == "ppo_ofe.py":
         assert last.endswith("; no checkpoint was written") and not (out / "checkpoint.pt").exists()
         return

@@ -129,10 +129,17 @@ def test_a_resumed_runs_scalars_are_read_without_tensorboards_restart_warning(tm
     for step in (10, 20, 30):
         first.add_scalar("charts/step_score", step, step)
     first.close()
+    (name,) = os.listdir(tmp_path)
+    os.rename(tmp_path / name, tmp_path / "events.out.tfevents.1797900000.host.101.0")
     resumed = SummaryWriter(str(tmp_path), purge_step=21)  # resumed from the checkpoint, as the scripts do
     for step in (30, 40):
         resumed.add_scalar("charts/step_score", step + 1, step)
     resumed.close()
+    # TensorBoard reads a folder's event files in the order of their names: <time>.<host>.<pid>.<writer count>. Two
+    # processes' files sort as they were written; two writers in one process (this test's) need not, once earlier
+    # tests' writers brought the count from 9 to 10: named here as a resume in a process of its own names its file
+    (name,) = set(os.listdir(tmp_path)) - {"events.out.tfevents.1797900000.host.101.0"}
+    os.rename(tmp_path / name, tmp_path / "events.out.tfevents.1797903600.host.202.0")
     logger = logging.getLogger("tensorboard")
     filters = list(logger.filters)
     with caplog.at_level(logging.WARNING):

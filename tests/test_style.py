@@ -1,6 +1,7 @@
 """The house rules a reader relies on: every flag documented, no script importing another."""
 
 import ast
+import functools
 import importlib.util
 import itertools
 import os
@@ -109,8 +110,9 @@ def test_every_docs_page_is_reached_from_the_readme():
     assert not set(PAGES) - reached, f"no link leads from README.md to {sorted(set(PAGES) - reached)}"
 
 
+@functools.cache  # every page's two checks read every script's flags: parsed once a worker
 def script_flags(path):
-    """The flags tyro makes of a script's Args: --field-name, and --no-field-name for a bool."""
+    """The flags tyro makes of a script's Args: --field-name, and --no-field-name for a bool (a frozenset)."""
     tree = ast.parse(open(os.path.join(ROOT, path)).read())
     (args,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Args"]
     flags = {"--help"}
@@ -119,9 +121,10 @@ def script_flags(path):
             name = node.target.id.replace("_", "-")
             is_bool = re.match(r"(Annotated\[)?bool\b", ast.unparse(node.annotation))  # `--no-autotune` too
             flags |= {f"--{name}", f"--no-{name}"} if is_bool else {f"--{name}"}
-    return flags
+    return frozenset(flags)
 
 
+@functools.cache
 def load_suites():
     """benchmark/suites.py, plain data: the suites and methods a command may name."""
     spec = importlib.util.spec_from_file_location("suites", os.path.join(ROOT, "benchmark", "suites.py"))

@@ -5,7 +5,6 @@ import os
 import re
 
 import pytest
-import wandb  # noqa: F401  (--track needs the [track] extra, which [dev] installs: missing, it fails rather than skips)
 from conftest import TINY_ARGS, run_script, tiny_run
 
 import run_utils as ru
@@ -25,6 +24,8 @@ def leftovers(run_dir):
 
 @pytest.mark.slow
 def test_track_logs_a_run_and_its_resume_to_one_wandb_run(tmp_path, monkeypatch):
+    import wandb  # noqa: F401  (the [track] extra, which [dev] installs: missing, this fails rather than skips;
+    # imported here, not at the top: 0.6 s in every worker's collection, for the slow tests alone)
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     run_dir = tmp_path / "run"
@@ -42,6 +43,7 @@ def test_track_logs_a_run_and_its_resume_to_one_wandb_run(tmp_path, monkeypatch)
 
 @pytest.mark.slow
 def test_a_wandb_that_fails_to_start_leaves_nothing_that_blocks_a_rerun(tmp_path, monkeypatch):
+    import wandb  # noqa: F401
     monkeypatch.setenv("WANDB_MODE", "no-such-mode")  # wandb.init refuses it: as a missing login would, at start
     run_dir = tmp_path / "run"
     proc = run_script(SCRIPT, "--output-dir", run_dir, *TINY_ARGS[SCRIPT], "--track", check=False)
