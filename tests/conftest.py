@@ -188,14 +188,17 @@ def run_in_process(script, *args):
 
     import run_utils as ru
 
-    m, out, err = load_script(script), io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # as run_script's PYTHONWARNINGS=ignore
-        try:
-            m.main(ru.cli(m.Args, args=list(map(str, args))))
-        except SystemExit as e:
-            said = err.getvalue()[-3000:]
-            raise AssertionError(f"{script} {' '.join(map(str, args))} exited {e.code}:\n{said}") from None
+    m, out, err, args = load_script(script), io.StringIO(), io.StringIO(), list(map(str, args))
+    argv, sys.argv = sys.argv, [os.path.join(ROOT, script), *args]  # config.json's "command": the run's, not pytest's
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # as run_script's PYTHONWARNINGS=ignore
+            m.main(ru.cli(m.Args, args=args))
+    except SystemExit as e:
+        said = err.getvalue()[-3000:]
+        raise AssertionError(f"{script} {' '.join(args)} exited {e.code}:\n{said}") from None
+    finally:
+        sys.argv = argv
     return {"returncode": 0, "stdout": out.getvalue(), "stderr": err.getvalue()}
 
 

@@ -44,6 +44,8 @@ def test_smoke(shared, script, env_id, name):
 
     config = read_json(out / "config.json")
     assert config["args"]["env_id"] == env_id and config["versions"]["torch"] == torch.__version__
+    # benchmark/report.py names a run's method from its command's script (an in-process run's too)
+    assert config["command"][0].endswith(f"/{script}") and "--env-id" in config["command"]
     obs_dim, act_dim = config["obs_dim"], config["act_dim"]
     uses_ofe = name not in ("raw", "same-params")
     if uses_ofe:  # PPO's OFENet has no action branch
