@@ -141,9 +141,12 @@ class Shared:
         self.cache = (base.parent if xdist_worker else base) / "shared"
         self.cache.mkdir(exist_ok=True)
 
+    def key(self, name):
+        return hashlib.sha256(json.dumps(name).encode()).hexdigest()[:16]
+
     def folder(self, name, make):
         """A copy of the folder that make(path) fills, made once a session for this name (a list of strings)."""
-        key = hashlib.sha256(json.dumps(name).encode()).hexdigest()[:16]
+        key = self.key(name)
         done = self.cache / key / "done.json"
         with open(self.cache / f"{key}.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)  # another worker making it: wait for it
@@ -164,7 +167,7 @@ class Shared:
         return copy, result
 
     def run(self, script, *args, process=True):
-        """(a copy of the output directory, the finished process's returncode, stdout and stderr) of
+        """(a copy of the output directory, the finished process's returncode, stdout, stderr and made_in) of
         `run_script(script, *args, "--output-dir", <its folder>)`, trained once a session. process=False: the
         script's main() on those flags in this worker, its prints captured (no interpreter to start, no torch to
         import: about 3 s a run), for what a process of its own does not change (a flag's path through the code)."""
@@ -176,8 +179,11 @@ class Shared:
             proc = run_script(script, *args, "--output-dir", out)
             return {"returncode": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr}
 
-        copy, result = self.folder([script, *args] + ([] if process else ["(in-process)"]), make)
-        return copy, SimpleNamespace(**{k: result[k] for k in ("returncode", "stdout", "stderr")})
+        name = [script, *args] + ([] if process else ["(in-process)"])
+        copy, result = self.folder(name, make)
+        # made_in: the --output-dir it trained in (what its own lines name), of which `copy` is a copy
+        return copy, SimpleNamespace(**{k: result[k] for k in ("returncode", "stdout", "stderr")},
+                                     made_in=str(self.cache / self.key(name) / "run"))
 
 
 def run_in_process(script, *args):

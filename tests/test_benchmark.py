@@ -555,8 +555,11 @@ def test_the_plan_refuses_what_cannot_run(tmp_path, capfd):
     assert os.listdir(tmp_path) == ["a-file"]
 
 
-def test_a_results_dir_that_cannot_be_made_is_one_line_before_any_run(capfd):
-    proc = run_py(capfd, "--suite", "smoke", "--results-dir", "/proc/ofenet-no-such/results", check=False)
+# in-process in the fast loop; the whole suite also as a person runs it (the one refusal of run.py's own process)
+@pytest.mark.parametrize("process", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["in-process", "process"])
+def test_a_results_dir_that_cannot_be_made_is_one_line_before_any_run(capfd, process):
+    flags = ("--suite", "smoke", "--results-dir", "/proc/ofenet-no-such/results")
+    proc = harness(*flags, check=False) if process else run_py(capfd, *flags, check=False)
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
     assert errors == ["run.py: error: cannot create --results-dir /proc/ofenet-no-such/results: No such file or "

@@ -236,7 +236,8 @@ def test_a_seed_at_numpys_bound_is_taken(tmp_path):
     assert load_script("sac_ofe.py").check_args(args) == {}
 
 
-# The in-process runs below learn for 20 steps (201 to 220), not the tiny run's 100: an update is most of their time
+# The two in-process runs that end non-finite, and the failed start's rerun, learn for 20 steps (201 to 220), not the
+# tiny run's 100: an update is most of their time
 SHORT = ["--total-timesteps", "220"]
 # (the flag, where the NaN is put in, what the line names); --log-frequency 1000 is past the run's 220 steps: the
 # checks at the logs never run, so the checkpoint's and model.pt's own checks are the ones that refuse

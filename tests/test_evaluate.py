@@ -80,6 +80,8 @@ def test_check_replays_the_last_evaluation_exactly(runs, variant, capsys):
 @pytest.mark.slow  # a fresh interpreter: the whole suite's
 def test_check_on_the_command_line_as_a_person_types_it(runs):
     run_dir = runs[("sac_ofe.py", ())]
+    if (run_dir / "evaluate.json").exists():  # the module's copy: an in-process --check may have written one
+        (run_dir / "evaluate.json").unlink()
     proc = run_script("evaluate.py", run_dir, "--check")
     assert "check passed" in proc.stdout and read_json(run_dir / "evaluate.json")["check"]["match"]
 

@@ -1,7 +1,6 @@
 """A run says what it is doing: pre-training in tenths, a line at least every PROGRESS_S seconds while learning, and
 a last line that says where model.pt is and how to score it (issue 41, item 2)."""
 
-import os
 import re
 
 import pytest
@@ -42,10 +41,9 @@ def test_pretraining_prints_each_tenth_and_the_run_ends_with_its_model_and_evalu
     # the last tenth is the "pre-trained" line itself
     assert updates == 20 and progress == [2, 4, 6, 8, 10, 12, 14, 16, 18]
     assert any(line.startswith("pre-trained ") and f" {updates} updates" in line for line in lines)
-    # the run trained in the shared cache's folder (run_dir is a copy of it): the line names that folder's model.pt
-    done = re.fullmatch(r"done: (\S+)/model\.pt; score it again with: python evaluate\.py (\S+)", lines[-1])
-    assert done and done.group(1) == done.group(2) and os.path.isfile(os.path.join(done.group(1), "model.pt"))
-    assert os.path.basename(done.group(1)) == run_dir.name == "run"
+    # the run trained in the shared cache's folder (run_dir is a copy of it): the line names that folder
+    assert lines[-1] == f"done: {proc.made_in}/model.pt; score it again with: python evaluate.py {proc.made_in}"
+    assert (run_dir / "model.pt").exists()
 
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", pytest.param("ppo_ofe.py", marks=pytest.mark.slow)])

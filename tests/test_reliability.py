@@ -251,15 +251,23 @@ def test_resume_needs_a_readable_checkpoint(tmp_path, script, content, message):
         main(script, *RUNS[script], "--output-dir", out, "--resume")
 
 
-# in-process (a second or less each: the huge learning rate ends them early), so every script in the fast loop
-@scripts
-def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script):
+# in-process, every script (the huge learning rate ends them early); the whole suite also runs SAC's and PPO's as a
+# person does: a run stopped mid-training exits 1 with that line last, no traceback
+@pytest.mark.parametrize("script,process", [(s, False) for s in sorted(RUNS)] + [
+    pytest.param(s, True, marks=pytest.mark.slow) for s in ("sac_ofe.py", "ppo_ofe.py")])
+def test_non_finite_losses_stop_the_run_with_the_step(tmp_path, script, process):
     """Checkpoints every 50 steps: the off-policy scripts write some in the random phase, before the huge learning rate
     can do harm; PPO's first would come at the end of its first rollout, which already fails."""
     out = tmp_path / "run"
-    with pytest.raises(SystemExit) as exit_info:  # in-process: the refusal's line is the SystemExit's message
-        main(script, *RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "50", "--output-dir", out)
-    last = str(exit_info.value)
+    flags = [*RUNS[script], HUGE_LR[script], "1e38", "--checkpoint-frequency", "50", "--output-dir", out]
+    if process:
+        proc = run_script(script, *flags, check=False)
+        assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        last = proc.stderr.strip().splitlines()[-1]
+    else:
+        with pytest.raises(SystemExit) as exit_info:  # in-process: the refusal's line is the SystemExit's message
+            main(script, *flags)
+        last = str(exit_info.value)
     assert last.startswith(f"{script}: error: non-finite") and "step" in last and "\n" not in last, last
     if script == "ppo_ofe.py":
         assert last.endswith("; no checkpoint was written") and not (out / "checkpoint.pt").exists()
