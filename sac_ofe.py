@@ -105,6 +105,13 @@ class Args:
     same_params: bool = False
     """ablation: raw observations, hidden width raised to OFE-SAC's actor parameter count"""
 
+    # Controls, not the paper's (issue 39): one network on the observation inside the same pipeline; the OFENet
+    # still pre-trains and learns its auxiliary task, and the other network reads its features
+    actor_input: Literal["z_o", "obs"] = "z_o"
+    """what the actor reads: z_o (the paper's) or the raw observation"""
+    critic_input: Literal["z_oa", "obs"] = "z_oa"
+    """what the critics read: z_oa (the paper's) or the raw observation and action"""
+
     # Evaluation and output
     eval_frequency: int = 5_000
     """steps between evaluations (one more at the end)"""
@@ -332,8 +339,10 @@ class Agent:
                              args.ofe_block, batchnorm=not args.no_bn)
                 hidden = ru.same_params_widths(obs_dim, act_dim, ru.count_params(ofe.phi_o), ofe.dim_z_o, hidden)
         self.hidden_dims = hidden
-        self.actor = Actor(self.feats.dim_z_o, act_dim, hidden[0], action_low, action_high).to(device)
-        self.qf = TwinQ(self.feats.dim_z_oa, hidden).to(device)
+        self.raw_actor, self.raw_critic = args.actor_input == "obs", args.critic_input == "obs"
+        self.actor = Actor(obs_dim if self.raw_actor else self.feats.dim_z_o, act_dim, hidden[0], action_low,
+                           action_high).to(device)
+        self.qf = TwinQ(obs_dim + act_dim if self.raw_critic else self.feats.dim_z_oa, hidden).to(device)
         self.qf_target = copy.deepcopy(self.qf).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(args.alpha), device=device, requires_grad=args.autotune)
         self.target_entropy = -float(act_dim)
@@ -356,9 +365,18 @@ class Agent:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        z_o = self.feats.encode_obs(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
-        action = self.actor.deterministic(z_o) if deterministic else self.actor.sample(z_o)[0]
+        obs = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        x = obs if self.raw_actor else self.feats.encode_obs(obs)
+        action = self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
         return action.cpu().numpy()
+
+    def pi_input(self, obs, z_o):
+        """The actor's input (--actor-input)."""
+        return obs if self.raw_actor else z_o
+
+    def q_input(self, obs, z_o, act):
+        """The critics' input (--critic-input)."""
+        return torch.cat([obs, act], -1) if self.raw_critic else self.feats.encode_action(z_o, act)
 
     def aux_update(self, batch):
         """One step on the auxiliary loss, the only loss that trains the OFENet (Algorithm 1, line 6)."""
@@ -373,42 +391,47 @@ class Agent:
 
     @torch.no_grad()
     def critic_targets(self, obs, act, rew, next_obs, term):
-        """What the critics' update needs without gradients: z_o, z_oa and the soft TD targets."""
+        """What the critics' update needs without gradients: what the actor's loss reads ((obs, z_o)), the critics'
+        input and the soft TD targets."""
         feats, alpha = self.feats, self.log_alpha.exp()
         # z_o of both observation batches in one pass: eval-mode BatchNorm treats samples independently
         z_o, z_o_next = feats.encode_obs(torch.cat([obs, next_obs])).chunk(2)
-        a_next, logp_next = self.actor.sample(z_o_next)
-        z_oa, z_oa_next = feats.encode_action(torch.cat([z_o, z_o_next]), torch.cat([act, a_next])).chunk(2)
+        a_next, logp_next = self.actor.sample(self.pi_input(next_obs, z_o_next))
+        if self.raw_critic:
+            z_oa, z_oa_next = torch.cat([obs, act], -1), torch.cat([next_obs, a_next], -1)
+        else:
+            z_oa, z_oa_next = feats.encode_action(torch.cat([z_o, z_o_next]), torch.cat([act, a_next])).chunk(2)
         q_next = self.qf_target(z_oa_next).min(0).values - alpha * logp_next
-        return z_o, z_oa, rew + self.args.gamma * (1 - term) * q_next  # time-outs bootstrap: only terminations stop
+        # time-outs bootstrap: only terminations stop
+        return (obs, z_o), z_oa, rew + self.args.gamma * (1 - term) * q_next
 
     def critic_loss(self, obs, act, rew, next_obs, term):
-        """The soft TD loss of both critics (Algorithm 1, lines 8-10); also returns z_o for the actor."""
-        z_o, z_oa, q_target = self.critic_targets(obs, act, rew, next_obs, term)
+        """The TD loss of both critics (Algorithm 1, lines 8-10); also returns what the actor's loss reads."""
+        for_actor, z_oa, q_target = self.critic_targets(obs, act, rew, next_obs, term)
         if self.args.no_aux:  # the critics' loss trains the OFENet, so this is the one pass in train() mode
             self.feats.train()
             z_oa = self.feats.encode_obs_action(obs, act)
             self.feats.eval()
-        return (self.qf(z_oa) - q_target).pow(2).mean(1).sum(), z_o
+        return (self.qf(z_oa) - q_target).pow(2).mean(1).sum(), for_actor
 
-    def actor_loss(self, z_o):
+    def actor_loss(self, for_actor):
         """The actor's loss and the entropy coefficient's; call it with the critics and the OFENet frozen."""
-        alpha = self.log_alpha.detach().exp()
-        a_pi, logp = self.actor.sample(z_o)
-        q_pi = self.qf(self.feats.encode_action(z_o, a_pi)).min(0).values
+        (obs, z_o), alpha = for_actor, self.log_alpha.detach().exp()
+        a_pi, logp = self.actor.sample(self.pi_input(obs, z_o))
+        q_pi = self.qf(self.q_input(obs, z_o, a_pi)).min(0).values
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
         stats = {"entropy": -logp.detach().mean(), "q_pi": q_pi.detach().mean()}  # the policy's entropy, its mean Q
         return (alpha * logp - q_pi).mean(), alpha_loss, stats
 
     def update(self, batch):
         """One SAC step on OFENet features: critics first, then the actor; returns the losses as tensors."""
-        qf_loss, z_o = self.critic_loss(*batch)
+        qf_loss, for_actor = self.critic_loss(*batch)
         self.q_optimizer.zero_grad(set_to_none=True)
         qf_loss.backward()
         self.q_optimizer.step()
 
         with ru.frozen(self.qf, self.feats):  # the actor's loss needs dQ/da only, not the weights' gradients
-            actor_loss, alpha_loss, stats = self.actor_loss(z_o)
+            actor_loss, alpha_loss, stats = self.actor_loss(for_actor)
         self.actor_optimizer.zero_grad(set_to_none=True)
         (actor_loss + alpha_loss if self.args.autotune else actor_loss).backward()
         self.actor_optimizer.step()
@@ -433,7 +456,7 @@ class Agent:
                                np.arange(len(e["rew"]), 0, -1) >= 300 for e in episodes])
         if keep.any():
             g = np.concatenate([ru.discounted_returns(e["rew"], self.args.gamma) for e in episodes])
-            q = self.qf(self.feats.encode_action(self.feats.encode_obs(obs), act)).min(0).values.cpu().numpy()
+            q = self.qf(self.q_input(obs, self.feats.encode_obs(obs), act)).min(0).values.cpu().numpy()
             out["q_eval"], out["return_eval"] = float(q[keep].mean()), float(g[keep].mean())
         return out
 
@@ -478,6 +501,12 @@ def check_args(args: Args) -> dict:
     """Refuse contradictory or impossible settings before anything is built; returns the env kwargs."""
     positive = ("ofe_layers", "ofe_units", "total_timesteps", "learning_starts", "batch_size", "ofe_batch_size",
                 "buffer_size", "eval_frequency", "eval_episodes", "log_frequency", "hidden_dim")
+    raw_input = [f"--{k.replace('_', '-')} obs" for k in ("actor_input", "critic_input") if getattr(args, k) == "obs"]
+    if raw_input and (args.no_ofe or args.same_params):
+        ru.fail(f"{'--no-ofe' if args.no_ofe else '--same-params'} uses no OFENet, so {raw_input[0]} means nothing")
+    if args.critic_input == "obs" and args.no_aux:
+        ru.fail("--no-aux trains the OFENet through the critics' loss, which --critic-input obs gives the observation: "
+                "nothing would train it")
     return ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps",), "learning_starts",
                           ("ofe_pretrain_steps", "ofe_batch_size"))
 

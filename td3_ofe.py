@@ -367,13 +367,13 @@ class Agent:
         return z_o, z_oa, rew + args.gamma * (1 - term) * q_next  # time-outs bootstrap: only terminations stop
 
     def critic_loss(self, obs, act, rew, next_obs, term):
-        """The soft TD loss of both critics (Algorithm 1, lines 8-10); also returns z_o for the actor."""
-        z_o, z_oa, q_target = self.critic_targets(obs, act, rew, next_obs, term)
+        """The TD loss of both critics (Algorithm 1, lines 8-10); also returns what the actor's loss reads."""
+        for_actor, z_oa, q_target = self.critic_targets(obs, act, rew, next_obs, term)
         if self.args.no_aux:  # the critics' loss trains the OFENet, so this is the one pass in train() mode
             self.feats.train()
             z_oa = self.feats.encode_obs_action(obs, act)
             self.feats.eval()
-        return (self.qf(z_oa) - q_target).pow(2).mean(1).sum(), z_o
+        return (self.qf(z_oa) - q_target).pow(2).mean(1).sum(), for_actor
 
     def actor_loss(self, z_o):
         """The deterministic policy gradient's loss, -Q1; call it with the critics and the OFENet frozen."""

@@ -158,7 +158,9 @@ def test_sac_tunes_its_temperature_towards_entropy_minus_act_dim(script, obs_dim
         args = m.Args(no_ofe=True, hidden_dim=16)
         agent = m.Agent(args, obs_dim, act_dim, -np.ones(act_dim), np.ones(act_dim), obs_dim, "cpu")
     agent.actor.sample = lambda z_o: (torch.zeros(len(z_o), act_dim), torch.zeros(len(z_o)))
-    alpha_loss = agent.actor_loss(agent.feats.encode_obs(torch.randn(5, obs_dim)))[1]
+    obs = torch.randn(5, obs_dim)
+    z_o = agent.feats.encode_obs(obs)  # sac_ofe.py's actor loss reads (obs, z_o): --actor-input picks one
+    alpha_loss = agent.actor_loss(z_o if script == "ml_sac.py" else (obs, z_o))[1]
     alpha_loss.backward()
     assert agent.log_alpha.grad.item() == pytest.approx(act_dim)
 

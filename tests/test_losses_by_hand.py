@@ -95,7 +95,8 @@ def test_sac_actor_and_temperature_losses(script):
     a_pi, logp = torch.rand(N, ACT) * 2 - 1, torch.randn(N)
     agent.actor.sample = lambda z_o: (a_pi, logp)
     z_o = agent.feats.encode_obs(obs)
-    actor_loss, alpha_loss, *stats = agent.actor_loss(z_o)  # sac_ofe.py's third: its entropy and mean Q
+    # sac_ofe.py's actor reads (obs, z_o) (--actor-input picks one) and returns a third: its entropy and mean Q
+    actor_loss, alpha_loss, *stats = agent.actor_loss((obs, z_o) if script == "sac_ofe.py" else z_o)
 
     q = twin_q_by_hand(agent.qf, np.concatenate([z_o_by_hand(agent, obs), np_(a_pi)], 1))
     assert actor_loss.item() == pytest.approx((0.3 * np_(logp) - q.min(0)).mean(), rel=1e-5)
@@ -103,6 +104,39 @@ def test_sac_actor_and_temperature_losses(script):
     if stats:
         assert stats[0]["entropy"].item() == pytest.approx(-np_(logp).mean(), rel=1e-5)
         assert stats[0]["q_pi"].item() == pytest.approx(q.min(0).mean(), rel=1e-5)
+
+
+@pytest.mark.parametrize("actor_input,critic_input", [("z_o", "z_oa"), ("obs", "z_oa"), ("z_o", "obs"), ("obs", "obs")])
+def test_sac_targets_and_losses_read_what_the_input_flags_say(actor_input, critic_input):
+    """sac_ofe.py's --actor-input and --critic-input (issue 39's controls): the actor reads z_o or the observation,
+    the critics z_oa or (observation, action), at s and s', in the TD target, the critics' loss and the actor's;
+    z_o and z_oa are read off a 2-layer OFENet (its forward pass is test_the_aux_update's)."""
+    low, high = -np.ones(ACT), np.ones(ACT)
+    args = sac.Args(hidden_dim=8, ofe_layers=2, ofe_units=4, gamma=0.9, alpha=0.5, actor_input=actor_input,
+                    critic_input=critic_input)
+    agent = sac.Agent(args, OBS, ACT, low, high, OBS, "cpu")
+    agent.feats.eval()  # as between aux updates
+    shake(agent.qf_target)
+    obs, act, rew, next_obs, term = fixed_batch()
+    with torch.no_grad():
+        z_o, z_o_next = agent.feats.encode_obs(obs), agent.feats.encode_obs(next_obs)
+        pi_in = lambda o, z: np_(o if actor_input == "obs" else z)
+        q_in = lambda o, z, a: np.concatenate([np_(o), np_(a)], 1) if critic_input == "obs" else \
+            np_(agent.feats.encode_action(z, a))
+    read, draws = [], iter([(torch.rand(N, ACT) * 2 - 1, torch.randn(N)) for _ in range(2)])
+    (a_next, logp_next), (a_pi, logp) = draw = next(draws), next(draws)
+    agent.actor.sample = lambda x: (read.append(np_(x)), draw[len(read) - 1])[1]  # s' first, then s
+
+    loss, for_actor = agent.critic_loss(obs, act, rew, next_obs, term)
+    y = np_(rew) + 0.9 * (1 - np_(term)) * (twin_q_by_hand(agent.qf_target, q_in(next_obs, z_o_next, a_next)).min(0)
+                                            - 0.5 * np_(logp_next))
+    q = twin_q_by_hand(agent.qf, q_in(obs, z_o, act))
+    assert loss.item() == pytest.approx(((q - y) ** 2).mean(1).sum(), rel=1e-5)
+    actor_loss, _, _ = agent.actor_loss(for_actor)
+    q_pi = twin_q_by_hand(agent.qf, q_in(obs, z_o, a_pi)).min(0)
+    assert actor_loss.item() == pytest.approx((0.5 * np_(logp) - q_pi).mean(), rel=1e-5)
+    np.testing.assert_allclose(read[0], pi_in(next_obs, z_o_next), rtol=1e-6)
+    np.testing.assert_allclose(read[1], pi_in(obs, z_o), rtol=1e-6)
 
 
 @pytest.mark.parametrize("script", ["sac_ofe.py", "ml_sac.py"])

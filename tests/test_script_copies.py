@@ -17,15 +17,14 @@ SAC, TD3, ML = "sac_ofe.py", "td3_ofe.py", "ml_sac.py"
 # agent differs. ML-SAC's SAC is sac_ofe.py's; its model network replaces the OFENet.
 COPIES = {
     "Actor": {SAC, ML}, "TwinQ": {SAC, TD3, ML}, "checkpoint_bytes": {SAC, TD3, ML}, "run_facts": {SAC, TD3},
-    "main": {SAC, TD3}, "Agent.act": {SAC, ML}, "Agent.aux_update": {SAC, TD3}, "Agent.critic_loss": {SAC, TD3},
-    "Agent.diagnose": {SAC, TD3},
+    "main": {SAC, TD3}, "Agent.aux_update": {SAC, TD3}, "Agent.critic_loss": {SAC, TD3},
     "Agent.modules": {SAC, ML}, "Agent.optimizers": {SAC, TD3}, "Agent.state_dict": {SAC, ML},
     "Agent.load_state_dict": {SAC, ML},
 }
 # Flags of one name that mean something else per script, by design (the algorithms' own settings; PPO's no-aux
-# trains the OFENet through its one critic).
+# trains the OFENet through its one critic; PPO's inputs are the normalised observation, its critic reads z_o).
 DIFFERENT_FLAGS = {"batch_size", "learning_starts", "learning_rate", "hidden_dim", "gamma", "ofe_pretrain_steps",
-                   "same_params", "checkpoint_frequency", "no_aux"}
+                   "same_params", "checkpoint_frequency", "no_aux", "actor_input", "critic_input"}
 
 
 def definitions(path):
