@@ -63,6 +63,9 @@ METHODS = {
     "sac-ofe-alpha0.2": Method("SAC (OFE) alpha 0.2", "sac_ofe.py", ("--no-autotune", "--alpha", "0.2"), "SAC", "ofe"),
     "sac-alpha0.2": Method("SAC alpha 0.2", "sac_ofe.py", ("--no-ofe", "--no-autotune", "--alpha", "0.2"), "SAC", "raw",
                            ofe_depth=False),
+    # Issue 39, item 5: one network on the observation inside the OFE pipeline (PPO's control of issue 19)
+    "sac-ofe-actor-obs": Method("SAC (OFE) actor obs, critics z_oa", "sac_ofe.py", ("--actor-input", "obs"), "SAC"),
+    "sac-ofe-critic-obs": Method("SAC (OFE) actor z_o, critics obs", "sac_ofe.py", ("--critic-input", "obs"), "SAC"),
 }
 # Issue 19: z_o's width (the default adds 240 units). 60 (6 layers of 10) reached PPO on Hopper and Walker2d at 300k;
 # 64 is the nearest width that HalfCheetah's 8 layers divide (8 of 8), for `ppo-cheetah`.
@@ -133,6 +136,11 @@ SUITES = {
     "medium-alpha": Suite("SAC (OFE) against SAC with alpha fixed at 0.2 on Walker2d-v4 and Ant-v4 (111-d), 300k steps",
                           ("Walker2d-v4", "Ant-v4"), ("sac-ofe-alpha0.2", "sac-alpha0.2"), 3, 300_000, window=50_000,
                           checkpoint_frequency=10_000),
+    # Issue 39, item 5, where SAC (OFE) trails SAC at 300k: which network z_o fails, 2 seeds at 150k first (beside
+    # `medium`'s sac-ofe and sac, whose runs to 150k are these' references)
+    "medium-arms": Suite("SAC (OFE) with the actor or the critics on the observation, Walker2d-v4 and Ant-v4 (111-d), "
+                         "150k steps, 2 seeds", ("Walker2d-v4", "Ant-v4"), ("sac-ofe-actor-obs", "sac-ofe-critic-obs"),
+                         2, 150_000, window=50_000, checkpoint_frequency=10_000),
     "ppo": Suite("PPO (OFE) against PPO on Hopper-v4, Walker2d-v4 and HalfCheetah-v4, 300k steps: about 6 CPU-hours",
                  ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4"), ("ppo-ofe", "ppo"), 3, 300_000),
     "ppo-diagnosis": Suite("PPO (OFE) on Hopper-v4: frozen features, standardised features, a smaller step; 150k steps",
