@@ -325,6 +325,14 @@ def status(run: dict) -> str:
     return "resumable" if os.path.exists(os.path.join(run["run_dir"], "checkpoint.pt")) else "new"
 
 
+def lost_text(run: dict, state: str) -> str:
+    """What a new run's start throws away: the evaluations of an earlier try whose checkpoint is gone (a machine that
+    was replaced keeps only the small files a checkout recovers)."""
+    last = report.last_step(run["run_dir"]) if state == "new" else None
+    return f" (its evaluations reach step {last:,}, but no checkpoint is left: it starts again from step 0)" if last \
+        else ""
+
+
 def damaged_text(run: dict) -> str:
     said, source = ended_steps(run["run_dir"])
     last = report.last_step(run["run_dir"])
@@ -400,6 +408,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
     """Run what is left to run, write summary.json; returns the failures by run key."""
     for run in todo:
         os.makedirs(run["run_dir"], exist_ok=True)
+        run["lost"] = lost_text(run, states[run["key"]])  # said as it starts: by then the run is overwriting them
         run["command"] = final_command(run, states[run["key"]])
         atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
             "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")} | {"suite": args.suite})
@@ -415,7 +424,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
             if args.launcher != "ray":
                 started[run["key"]] = (pending.pop(run["key"]), time.time())
             counts["running"] += 1
-            word = "resume" if "--resume" in run["command"] else "start"
+            word = "resume" if "--resume" in run["command"] else "start" + run.get("lost", "")
         elif event == "skip":
             pending.pop(run["key"])
             counts["skipped"] += 1
@@ -514,7 +523,7 @@ def main(args: Args) -> int:
         for run in runs:
             state = states[run["key"]]
             # the state on a comment line of its own: the command's line pastes into a shell whole
-            print(f"# {run['key']}: {state}")
+            print(f"# {run['key']}: {state}{lost_text(run, state)}")
             print(shlex.join(final_command(run, state) if run["key"] in to_run else run["command"]))
         return 0
     failures = launch_and_summarize(args, runs, todo, states, workers) if todo else {}

@@ -230,6 +230,32 @@ def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path, 
     assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole / 2, abs=0.051)
 
 
+def test_a_run_whose_checkpoint_is_gone_says_it_starts_again_from_step_0(tmp_path, capfd, monkeypatch):
+    # a replaced machine leaves a checkout the small files (evaluations.csv, run.json) and no checkpoint.pt: the plan
+    # and the start line say what starting anew throws away
+    flags = ["--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1", "2", "--total-timesteps",
+             "50000", "--results-dir", str(tmp_path)]
+    run_dir = tmp_path / "Hopper-v4" / "sac" / "seed1"
+    run_dir.mkdir(parents=True)
+    (run_dir / "evaluations.csv").write_text("global_step,return_mean\n5000,1.0\n20000,2.0\n")
+    said = "(its evaluations reach step 20,000, but no checkpoint is left: it starts again from step 0)"
+    out = run_py(capfd, *flags, "--dry-run").stdout.splitlines()
+    assert f"# Hopper-v4/sac/seed1: new {said}" in out and "# Hopper-v4/sac/seed2: new" in out  # seed 2 never ran
+    started = []
+
+    def launcher(runs, workers, progress, still_to_run):  # starts nothing: each run "fails" at once
+        for run in runs:
+            started.append(run["command"])
+            progress("start", run)
+            progress("end", run, 1, 0.0)
+        return {run["key"]: (1, 0.0, "") for run in runs}
+
+    monkeypatch.setattr(harness_module.launch, "run_local", launcher)
+    out = run_py(capfd, *flags, check=False).stdout
+    assert f"start {said}: Hopper-v4/sac/seed1" in out and "] start: Hopper-v4/sac/seed2" in out
+    assert all("--overwrite" in command for command in started)
+
+
 def test_the_plan_gives_a_lone_run_its_whole_time_on_any_number_of_workers(tmp_path, capfd):
     # one run of about 3 CPU-hours on 4 workers takes about 3 h, not 3/4 h: a run is not split over workers
     out = run_py(capfd, "--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1",
