@@ -166,8 +166,11 @@ SUITES = {
     # --envs HalfCheetah-v4`), beside the documented option `--ofe-updates-per-rollout 256`, on one machine: does the
     # option keep the default's lead where episodes never end in a fall? And the narrow OFENet, 64 units, that
     # reached PPO on Hopper and Walker2d in `ppo-arms-300k`: does it keep the lead too?
-    "ppo-cheetah": Suite("PPO (OFE), its 256-update option, 64 OFENet units and PPO on HalfCheetah-v4, 3 seeds, 300k",
-                         ("HalfCheetah-v4",), ("ppo-ofe-aux256", "ppo", "ppo-ofe", "ppo-ofe-u64"), 3, 300_000),
+    # issue 39, item 6: the control with both networks on the observation inside the OFE pipeline, which scored 1.07x
+    # and 1.35x PPO on Hopper and Walker2d (ppo-arms-300k): how much of HalfCheetah's lead is z_o's
+    "ppo-cheetah": Suite("PPO (OFE), its 256-update option, 64 OFENet units, the obs/obs control and PPO on "
+                         "HalfCheetah-v4, 3 seeds, 300k", ("HalfCheetah-v4",),
+                         ("ppo-ofe-aux256", "ppo", "ppo-ofe", "ppo-ofe-u64", "ppo-ofe-obs-obs"), 3, 300_000),
     "paper": Suite("Table 1: five tasks x eight methods x five seeds x 1M steps",
                    ("Hopper-v4", "Walker2d-v4", "HalfCheetah-v4", "Ant-v4", "Humanoid-v4"),
                    ("sac-ofe", "sac", "ml-sac-third", "ml-sac-ofe-like", "td3-ofe", "td3", "ppo-ofe", "ppo"), 5,
