@@ -394,8 +394,10 @@ class Agent:
         """What the critics' update needs without gradients: what the actor's loss reads ((obs, z_o)), the critics'
         input and the soft TD targets."""
         feats, alpha = self.feats, self.log_alpha.exp()
-        # z_o of both observation batches in one pass: eval-mode BatchNorm treats samples independently
-        z_o, z_o_next = feats.encode_obs(torch.cat([obs, next_obs])).chunk(2)
+        # z_o of both observation batches in one pass: eval-mode BatchNorm treats samples independently; none when
+        # neither network reads it (--actor-input obs --critic-input obs)
+        z_o, z_o_next = (None, None) if self.raw_actor and self.raw_critic else \
+            feats.encode_obs(torch.cat([obs, next_obs])).chunk(2)
         a_next, logp_next = self.actor.sample(self.pi_input(next_obs, z_o_next))
         if self.raw_critic:
             z_oa, z_oa_next = torch.cat([obs, act], -1), torch.cat([next_obs, a_next], -1)
