@@ -56,6 +56,55 @@ def test_learning_prints_a_line_when_none_came_for_progress_s(script, tmp_path, 
     assert len(beats) > 50 and beats == sorted(beats) and beats[-1] >= 290
 
 
-def test_no_heartbeat_while_lines_come_often(shared):
-    _, proc = shared.run(*TINY_RUNS["sac_ofe.py"])
-    assert not [line for line in proc.stdout.splitlines() if re.match(r"step \d+/300 \| \d+ SPS \| ETA ", line)]
+class FakeClock:
+    def __init__(self):
+        self.now = 1000.0
+
+    def time(self):
+        return self.now
+
+
+class NullWriter:
+    def add_scalar(self, *a):
+        pass
+
+    def flush(self):
+        pass
+
+
+def test_heartbeat_fires_only_progress_s_after_the_last_line(monkeypatch, capsys):
+    # A fake clock, not a real run's stdout: a starved machine can take 30 s between a tiny run's lines
+    clock = FakeClock()
+    monkeypatch.setattr(ru.time, "time", clock.time)
+    run = object.__new__(ru.Run)
+    run.args, run.writer = {"total_timesteps": 1000, "seed": 1}, NullWriter()
+    run.t_line, run.step_line = clock.now, 100
+
+    def beats():
+        return [line for line in capsys.readouterr().out.splitlines() if line.startswith("step ")]
+
+    clock.now += ru.PROGRESS_S - 0.5
+    run.heartbeat(130)
+    assert beats() == []
+    clock.now += 0.5  # exactly PROGRESS_S since the last line: 60 steps in 30 s
+    run.heartbeat(160)
+    assert beats() == ["step 160/1000 | 2 SPS | ETA 00:07:00"]
+    clock.now += 1.0  # the line it printed is the last line now
+    run.heartbeat(161)
+    assert beats() == []
+    # pre-training's lines count as lines: no heartbeat right after it, however long it took
+    run.pretrain(161, 3, lambda: (clock.__setattr__("now", clock.now + 100.0), ru.torch.tensor(0.5))[1])
+    assert [line for line in capsys.readouterr().out.splitlines() if line.startswith("pre-trained ")]
+    run.heartbeat(162)
+    assert beats() == []
+    # and so do an evaluation's
+    monkeypatch.setattr(ru, "evaluate", lambda *a: (ru.np.zeros(2), ru.np.ones(2)))
+    run.evaluations, run.video_off = [], None
+    run.t_interval, run.step_interval, run.t_start, run.learning_starts = clock.now, 162, clock.now, 0
+    clock.now += 100.0
+    run.evaluate(200, None, [None, None])
+    assert len(run.evaluations) == 1 and [line for line in capsys.readouterr().out.splitlines()
+                                          if line.startswith("step 200/1000 | 0 SPS | step score 0.0")]
+    clock.now += ru.PROGRESS_S - 0.5
+    run.heartbeat(230)
+    assert beats() == []
