@@ -16,6 +16,7 @@ suite's would fill about 160 GiB.
 """
 
 import contextlib
+import csv
 import glob
 import heapq
 import importlib
@@ -88,6 +89,21 @@ def measured_sps(results_dir: str, cpu: str) -> dict:
             env_id, method = os.path.relpath(path, results_dir).split(os.sep)[:2]
             speeds.setdefault((env_id, method), []).append(sps)
     return {key: statistics.median(values) for key, values in speeds.items()}
+
+
+def own_sps(run_dir: str, random_steps: int):
+    """An unfinished run's own speed while it learnt: steps per wall-clock second between its first and last
+    evaluations past its random phase (wall_time_s counts on across resumes; the pre-training falls before the
+    first); None with fewer than two such rows or a file that cannot be read."""
+    try:
+        with open(os.path.join(run_dir, "evaluations.csv"), newline="") as f:
+            rows = [(int(r["global_step"]), float(r["wall_time_s"])) for r in csv.DictReader(f)]
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
+    rows = [row for row in rows if row[0] > random_steps]
+    if len(rows) < 2 or rows[-1][0] <= rows[0][0] or rows[-1][1] <= rows[0][1]:
+        return None
+    return (rows[-1][0] - rows[0][0]) / (rows[-1][1] - rows[0][1])
 
 
 def results_folder(args: Args) -> str:
@@ -482,8 +498,11 @@ def speed_note(cpu: str) -> str:
 
 
 def measured_note(todo: list) -> str:
-    known = sum(run["measured"] for run in todo)
-    return f"; {known} of them at the speed of the same task and method's finished runs on this CPU" if known else ""
+    known = sum(run["measured"] is True for run in todo)
+    own = sum(run["measured"] == "own" for run in todo)
+    return ((f"; {known} of them at the speed of the same task and method's finished runs on this CPU" if known else "")
+            + (f"; {own} resumed at the speed of {'its' if own == 1 else 'their'} own evaluations so far"
+               if own else ""))
 
 
 def main(args: Args) -> int:
@@ -501,7 +520,11 @@ def main(args: Args) -> int:
     damaged = [run for run in runs if states[run["key"]] == "damaged" and not args.overwrite]
     for run in todo:  # a resumed run has only the steps past its checkpoint left (its last evaluation: about there)
         if states[run["key"]] == "resumable":
-            run["cost_s"] *= 1 - min(report.last_step(run["run_dir"]) or 0, run["steps"]) / run["steps"]
+            done = min(report.last_step(run["run_dir"]) or 0, run["steps"])
+            run["cost_s"] *= 1 - done / run["steps"]
+            sps = own_sps(run["run_dir"], run["random_steps"])  # this run's own speed, where it has learnt a while
+            if sps:
+                run["cost_s"], run["measured"] = (run["steps"] - done) / sps, "own"
     elsewhere = sum(state == "running" for state in states.values())
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or cores()

@@ -230,6 +230,26 @@ def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path, 
     assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole / 2, abs=0.051)
 
 
+def test_a_resumed_run_that_has_learnt_a_while_counts_at_its_own_speed(tmp_path, capfd):
+    # a CPU model's table figure can be off twice over: a run with evaluations past its random phase (10k steps)
+    # has measured its own speed; the pre-training (between 10k and its first row past it) is behind it
+    flags = ["--suite", "short", "--envs", "Hopper-v4", "--methods", "sac", "--seeds", "1", "--total-timesteps",
+             "1000000", "--results-dir", str(tmp_path), "--dry-run"]
+    run_dir = tmp_path / "Hopper-v4" / "sac" / "seed1"
+    run_dir.mkdir(parents=True)
+    (run_dir / "checkpoint.pt").write_bytes(b"")
+    (run_dir / "evaluations.csv").write_text("global_step,return_mean,wall_time_s\n5000,1,10\n10000,1,900\n"
+                                             "20000,2,1100\n40000,3,2100\n")
+    assert harness_module.own_sps(str(run_dir), 10_000) == 20.0  # 20k steps in 1,000 s
+    out = run_py(capfd, *flags).stdout
+    hours = (1_000_000 - 40_000) / 20.0 / 3600  # 13.3
+    assert f"about {hours:.1f} CPU-hours" in out and "; 1 resumed at the speed of its own evaluations so far" in out
+    # one row past the random phase is no speed: the table's figure stands
+    (run_dir / "evaluations.csv").write_text("global_step,return_mean,wall_time_s\n10000,1,900\n20000,2,1100\n")
+    assert harness_module.own_sps(str(run_dir), 10_000) is None
+    assert "resumed at the speed" not in run_py(capfd, *flags).stdout
+
+
 def test_a_run_whose_checkpoint_is_gone_says_it_starts_again_from_step_0(tmp_path, capfd, monkeypatch):
     # a replaced machine leaves a checkout the small files (evaluations.csv, run.json) and no checkpoint.pt: the plan
     # and the start line say what starting anew throws away
