@@ -176,7 +176,7 @@ def plan(args: Args) -> list:
                              "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
                              "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,
                              "cost_s": steps / measured.get((env_id, key), suites.estimated_sps(method, cpu)),
-                             "measured": (env_id, key) in measured, "flags": flags,
+                             "speed_from": "finished" if (env_id, key) in measured else "table", "flags": flags,
                              "random_steps": suites.random_steps(method.script, flags)})
     for run in runs:  # a task the scripts refuse as their runs start (tests/test_errors.py) is refused here, once
         kwargs = env_kwargs(run["flags"])
@@ -498,8 +498,8 @@ def speed_note(cpu: str) -> str:
 
 
 def measured_note(todo: list) -> str:
-    known = sum(run["measured"] is True for run in todo)
-    own = sum(run["measured"] == "own" for run in todo)
+    known = sum(run["speed_from"] == "finished" for run in todo)
+    own = sum(run["speed_from"] == "own" for run in todo)
     return ((f"; {known} of them at the speed of the same task and method's finished runs on this CPU" if known else "")
             + (f"; {own} resumed at the speed of {'its' if own == 1 else 'their'} own evaluations so far"
                if own else ""))
@@ -521,10 +521,11 @@ def main(args: Args) -> int:
     for run in todo:  # a resumed run has only the steps past its checkpoint left (its last evaluation: about there)
         if states[run["key"]] == "resumable":
             done = min(report.last_step(run["run_dir"]) or 0, run["steps"])
-            run["cost_s"] *= 1 - done / run["steps"]
             sps = own_sps(run["run_dir"], run["random_steps"])  # this run's own speed, where it has learnt a while
             if sps:
-                run["cost_s"], run["measured"] = (run["steps"] - done) / sps, "own"
+                run["cost_s"], run["speed_from"] = (run["steps"] - done) / sps, "own"
+            else:
+                run["cost_s"] *= 1 - done / run["steps"]
     elsewhere = sum(state == "running" for state in states.values())
     hours = sum(run["cost_s"] for run in todo) / 3600
     workers = args.workers or cores()

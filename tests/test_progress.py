@@ -93,7 +93,11 @@ def test_heartbeat_fires_only_progress_s_after_the_last_line(monkeypatch, capsys
     run.heartbeat(161)
     assert beats() == []
     # pre-training's lines count as lines: no heartbeat right after it, however long it took
-    run.pretrain(161, 3, lambda: (clock.__setattr__("now", clock.now + 100.0), ru.torch.tensor(0.5))[1])
+    def slow_update():
+        clock.now += 100.0
+        return ru.torch.tensor(0.5)
+
+    run.pretrain(161, 3, slow_update)
     assert [line for line in capsys.readouterr().out.splitlines() if line.startswith("pre-trained ")]
     run.heartbeat(162)
     assert beats() == []
