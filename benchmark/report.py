@@ -284,6 +284,40 @@ def ratios(summary: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["env_id", "algo", "table1_ratio", "actual_ratio", "paper_table1_ratio"])
 
 
+
+RANGE_COLUMNS = ["env_id", "method", "algo", "role", "seed", "range_start", "range_end", "mean"]
+
+
+def by_range(runs: list, window: int) -> pd.DataFrame:
+    """Each seed's mean step score in each `window`-wide range of steps ((0, window], (window, 2 window], ...),
+    less the evaluations of its random phase: where in training one method gains on the other or falls behind."""
+    rows = []
+    for r in runs:
+        learnt = r.curve[r.curve["global_step"] > r.random_steps]
+        for k, group in learnt.groupby((learnt["global_step"] - 1) // window):
+            rows.append({"env_id": r.env_id, "method": r.label, "algo": r.algo, "role": r.role, "seed": r.seed,
+                         "range_start": int(k) * window, "range_end": (int(k) + 1) * window,
+                         "mean": float(group["return_mean"].mean())})
+    return pd.DataFrame(rows, columns=RANGE_COLUMNS).sort_values(
+        ["env_id", "method", "range_start", "seed"], kind="stable", ignore_index=True)
+
+
+def range_ratios(ranges: pd.DataFrame) -> pd.DataFrame:
+    """OFE/raw per algorithm, task and range of steps: the mean over seeds of each seed's mean in the range, where
+    a task has one OFE method and one raw method of the algorithm (as ratios()), and both have seeds in the range."""
+    rows = []
+    for (env_id, algo), group in ranges.groupby(["env_id", "algo"], sort=True):
+        ofe, raw = group[group["role"] == "ofe"], group[group["role"] == "raw"]
+        if ofe["method"].nunique() != 1 or raw["method"].nunique() != 1:
+            continue
+        for start in sorted(set(ofe["range_start"]) & set(raw["range_start"])):
+            o, r = ofe[ofe["range_start"] == start], raw[raw["range_start"] == start]
+            rows.append({"env_id": env_id, "algo": algo, "range_start": int(start),
+                         "range_end": int(o["range_end"].iloc[0]), "ofe_seeds": list(o["mean"]),
+                         "raw_seeds": list(r["mean"]), "ratio": o["mean"].mean() / r["mean"].mean()})
+    return pd.DataFrame(rows, columns=["env_id", "algo", "range_start", "range_end", "ofe_seeds", "raw_seeds",
+                                       "ratio"])
+
 # ---------------- across tasks: Agarwal et al., "Deep RL at the edge of the statistical precipice" ----------------
 def iqm(x):
     """Interquartile mean along the last axis: the mean of the middle half, int(n/4) values cut from each end
@@ -408,7 +442,8 @@ def interval_text(low, high, n, digits=1, what="", why="") -> str:
 
 
 def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
-             problems: list, title: str) -> str:
+             problems: list, title: str, by_steps: pd.DataFrame | None = None) -> str:
+    by_steps = pd.DataFrame() if by_steps is None else by_steps
     lines = [f"# {title}", "",
              f"Actual score: each seed's mean step score over its last {window:,} steps (less any evaluation at or "
              "before its --learning-starts: the random phase), mean ± std over seeds, "
@@ -428,6 +463,14 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
                   "| --- | --- | ---: | ---: | ---: |"]
         lines += [f"| {r.env_id} | {r.algo} | {fmt(r.table1_ratio, 2)} | {fmt(r.actual_ratio, 2)} | "
                   f"{fmt(r.paper_table1_ratio, 2)} |" for _, r in ratio.iterrows()]
+    if len(by_steps):
+        lines += ["", f"OFE / raw by steps: each seed's mean step score in each {window:,}-step range (the random "
+                  "phase left out), seeds in order; the ratio divides the means over seeds.", "",
+                  "| task | algorithm | steps | OFE seeds | raw seeds | OFE / raw |",
+                  "| --- | --- | --- | --- | --- | ---: |"]
+        lines += [f"| {r.env_id} | {r.algo} | {r.range_start:,}-{r.range_end:,} | "
+                  f"{', '.join(fmt(x) for x in r.ofe_seeds)} | {', '.join(fmt(x) for x in r.raw_seeds)} | "
+                  f"{fmt(r.ratio, 2)} |" for _, r in by_steps.iterrows()]
     lines += ["", "## Across tasks (Agarwal et al., NeurIPS 2021)", "",
               "Normalised score: a seed's actual score divided by the paper's Table 1 score of its algorithm's raw "
               "method (SAC, TD3 or PPO) on that task, so 1.0 is what the paper's raw method reached within 1M steps; "
@@ -557,7 +600,7 @@ def atomic_text(path: str, text: str):
 
 def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
            output_dir: str | None = None) -> dict:
-    """Write report.md, report.csv, ratios.csv, curves.csv, scores.csv, evaluations_long.csv, aggregates.csv,
+    """Write report.md, report.csv, ratios.csv, ranges.csv, curves.csv, scores.csv, evaluations_long.csv, aggregates.csv,
     profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report at its folder's
     top); returns what it found."""
     runs, problems = load_runs(results_dir)
@@ -570,6 +613,8 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
         return {"runs": 0, "problems": problems}
     summary, curves, scores = summarize(runs, window)
     ratio = ratios(summary)
+    ranges = by_range(runs, window)
+    by_steps = range_ratios(ranges)
     agg, norm, scored = aggregates(scores, summary)
     profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"
@@ -579,9 +624,10 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     def out(name):
         return os.path.join(output_dir or results_dir, name)
 
-    atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title))
+    atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title, by_steps))
     atomic_text(out("report.csv"), summary.to_csv(index=False))
     atomic_text(out("ratios.csv"), ratio.to_csv(index=False))
+    atomic_text(out("ranges.csv"), ranges.to_csv(index=False))
     atomic_text(out("curves.csv"), curves.to_csv(index=False))
     atomic_text(out("scores.csv"), scored.to_csv(index=False))
     long = long_format(runs)
@@ -595,7 +641,8 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
         plot_bars(out("scores.png"), summary, title)
     print(f"report: {len(runs)} runs -> {out('report.md')}")
     return {"runs": len(runs), "problems": problems, "summary": summary, "ratios": ratio, "aggregates": agg,
-            "normalisers": norm, "scores": scored, "profile": profile}
+            "normalisers": norm, "scores": scored, "profile": profile, "ranges": ranges,
+            "range_ratios": by_steps}
 
 
 @dataclass

@@ -309,3 +309,41 @@ def test_of_two_runs_of_a_seed_as_long_the_newest_is_kept(tmp_path, old, new):
     out = report.report(str(tmp_path), window=100_000)
     assert out["summary"].iloc[0]["seeds"] == 1 and out["summary"].iloc[0]["actual_mean"] == 3.5
     assert f"{old} (20000 steps; kept {new}, 20000)" in " ".join(out["problems"])
+
+
+
+def test_ofe_over_raw_by_range_of_steps_by_hand(tmp_path):
+    # evaluations every 10k steps; ranges of 20k: (0, 20k], (20k, 40k], (40k, 60k]
+    write_run(tmp_path / "a", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 1, [0, 10, 20, 30, 40, 50])
+    write_run(tmp_path / "b", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 2, [0, 30, 10, 50, 40, 60])
+    write_run(tmp_path / "c", "Hopper-v4", "SAC", "SAC", "raw", 1, [5, 5, 10, 10, 20, 20])
+    write_run(tmp_path / "d", "Hopper-v4", "SAC", "SAC", "raw", 2, [5, 15, 30, 10])  # stopped at 40k
+    runs, _ = report.load_runs(str(tmp_path))
+    ranges = report.by_range(runs, 20_000).set_index(["method", "seed", "range_start"])["mean"]
+    # the step at a range's end belongs to it: seed 1's (0, 20k] holds the evaluations at 10k and 20k
+    assert (ranges["SAC (OFE)", 1, 0], ranges["SAC (OFE)", 1, 20_000], ranges["SAC (OFE)", 2, 40_000]) == (5, 25, 50)
+    assert len(ranges) == 11 and ("SAC", 2, 40_000) not in ranges.index
+    ratio = report.range_ratios(report.by_range(runs, 20_000)).set_index("range_start")
+    # (0, 20k]: OFE seeds 5 and 15 (mean 10) over raw 5 and 10 (7.5); (20k, 40k]: 25 and 30 over 10 and 20;
+    # (40k, 60k]: 45 and 50 over raw seed 1's 20, the one raw seed there
+    assert ratio.loc[0, "ofe_seeds"] == [5, 15] and ratio.loc[0, "raw_seeds"] == [5, 10]
+    assert ratio.loc[40_000, "raw_seeds"] == [20]
+    assert ratio["ratio"].tolist() == pytest.approx([10 / 7.5, 27.5 / 15, 47.5 / 20])
+    # a random phase of 10k: the evaluation at 10k is left out of the first range, the one at 20k stays
+    for r in runs:
+        r.random_steps = 10_000
+    learnt = report.by_range(runs, 20_000).set_index(["method", "seed", "range_start"])["mean"]
+    assert (learnt["SAC (OFE)", 1, 0], learnt["SAC", 2, 0], learnt["SAC (OFE)", 1, 20_000]) == (10, 15, 25)
+    out = report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
+    assert len(out["range_ratios"]) == 3 and len(pd.read_csv(tmp_path / "out" / "ranges.csv")) == 11
+    assert "| Hopper-v4 | SAC | 20,000-40,000 | 25.0, 30.0 | 10.0, 20.0 | 1.83 |" in \
+        (tmp_path / "out" / "report.md").read_text()
+
+
+def test_no_range_ratio_without_one_ofe_and_one_raw_method(tmp_path):
+    write_run(tmp_path / "a", "Hopper-v4", "SAC (OFE)", "SAC", "ofe", 1, [0, 10, 20, 30])
+    write_run(tmp_path / "b", "Hopper-v4", "SAC (OFE, 2 layers)", "SAC", "ofe", 1, [0, 10, 20, 30])
+    write_run(tmp_path / "c", "Hopper-v4", "SAC", "SAC", "raw", 1, [0, 5, 10, 15])
+    out = report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
+    assert out["range_ratios"].empty and len(out["ranges"]) == 6
+    assert "OFE / raw by steps" not in (tmp_path / "out" / "report.md").read_text()
