@@ -284,7 +284,6 @@ def ratios(summary: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["env_id", "algo", "table1_ratio", "actual_ratio", "paper_table1_ratio"])
 
 
-
 RANGE_COLUMNS = ["env_id", "method", "algo", "role", "seed", "range_start", "range_end", "mean"]
 
 
@@ -317,6 +316,7 @@ def range_ratios(ranges: pd.DataFrame) -> pd.DataFrame:
                          "raw_seeds": list(r["mean"]), "ratio": o["mean"].mean() / r["mean"].mean()})
     return pd.DataFrame(rows, columns=["env_id", "algo", "range_start", "range_end", "ofe_seeds", "raw_seeds",
                                        "ratio"])
+
 
 # ---------------- across tasks: Agarwal et al., "Deep RL at the edge of the statistical precipice" ----------------
 def iqm(x):
@@ -600,9 +600,9 @@ def atomic_text(path: str, text: str):
 
 def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
            output_dir: str | None = None) -> dict:
-    """Write report.md, report.csv, ratios.csv, ranges.csv, curves.csv, scores.csv, evaluations_long.csv, aggregates.csv,
-    profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report at its folder's
-    top); returns what it found."""
+    """Write report.md, report.csv, ratios.csv, ranges.csv, curves.csv, scores.csv, evaluations_long.csv,
+    aggregates.csv, profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report
+    at its folder's top); returns what it found."""
     runs, problems = load_runs(results_dir)
     runs, repeated = one_run_per_seed(runs, results_dir)
     problems += [repeated] if repeated else []
