@@ -442,8 +442,7 @@ def interval_text(low, high, n, digits=1, what="", why="") -> str:
 
 
 def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
-             problems: list, title: str, by_steps: pd.DataFrame | None = None) -> str:
-    by_steps = pd.DataFrame() if by_steps is None else by_steps
+             problems: list, title: str, by_steps: pd.DataFrame) -> str:
     lines = [f"# {title}", "",
              f"Actual score: each seed's mean step score over its last {window:,} steps (less any evaluation at or "
              "before its --learning-starts: the random phase), mean ± std over seeds, "
