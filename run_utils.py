@@ -710,6 +710,26 @@ def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
     return run_dir
 
 
+EVENT_FILE = re.compile(r"events\.out\.tfevents\.(\d+)\.")
+
+
+def open_tensorboard(run_dir: str, purge_step: int | None):
+    """A SummaryWriter for `run_dir`; a resume's (`purge_step`: the checkpoint's step + 1) hides what the killed run
+    logged after its checkpoint, so TensorBoard continues from it."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    # TensorBoard reads a run's event files in name order, and a name begins with the second its file was opened,
+    # then the host and the pid: a resume opened in the killed run's second could sort before that run's file, and
+    # its purge would come before the values it must hide. So a resume opens its file in a later second (waiting
+    # at most 3 s: a file dated further ahead came from another clock, and no wait here would help).
+    if purge_step is not None:
+        opened = [int(m.group(1)) for m in map(EVENT_FILE.match, os.listdir(run_dir)) if m]
+        give_up = time.time() + 3
+        while opened and int(time.time()) <= max(opened) and time.time() < give_up:
+            time.sleep(0.05)
+    return SummaryWriter(run_dir, purge_step=purge_step)
+
+
 def failed_start(run_dir: str) -> bool:
     """Whether `run_dir` holds only what a start that failed before the run's first step left (config.json, an
     evaluations.csv of no row, TensorBoard files of no value): nothing a rerun of the corrected command would lose."""
@@ -801,8 +821,6 @@ class Run:
 
     def start(self, step: int, config: dict | None, description: str, learning_starts: int = 0):
         """Open the logs at `step` (0, or the checkpoint's); a new run writes config.json (with the run's own facts)."""
-        from torch.utils.tensorboard import SummaryWriter
-
         resumed = self.args["resume"]
         if self.args["track"]:  # first: a wandb that fails to start leaves no result file to block the rerun
             self.start_wandb(resumed)
@@ -815,8 +833,7 @@ class Run:
             text = json.dumps({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
                                "versions": versions()}, indent=2)
             atomic_write(os.path.join(self.dir, "config.json"), lambda f: f.write(text.encode()))
-        # purge_step hides what a killed run logged after its checkpoint, so TensorBoard continues from it
-        self.writer = SummaryWriter(self.dir, purge_step=step + 1 if resumed else None)
+        self.writer = open_tensorboard(self.dir, step + 1 if resumed else None)
         self.evaluations = EvaluationLog(os.path.join(self.dir, "evaluations.csv"), step if resumed else None)
         if self.video_off:
             print(f"--capture-video: {self.video_off}; training goes on without video", file=sys.stderr, flush=True)

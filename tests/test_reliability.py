@@ -3,7 +3,9 @@
 import os
 import re
 import signal
+import socket
 import sys
+import time
 from dataclasses import asdict
 from unittest import mock
 
@@ -131,6 +133,25 @@ def test_resume_after_sigkill_continues_exactly(shared, script):
         assert tags[tag] == values, tag
     assert weights.keys() == expected_weights.keys() and len(weights) > 10
     assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
+
+
+def test_a_resume_in_the_killed_runs_second_still_hides_what_it_logged_after_the_checkpoint(tmp_path):
+    """TensorBoard reads event files in name order (the second a file was opened, the host, the pid): a resume that
+    opens its file in the second of the killed run's, whose pid sorts later, must still be read after it."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    killed = SummaryWriter(str(tmp_path))
+    for step in range(1, 11):
+        killed.add_scalar("x", step, step)
+    killed.close()
+    (name,) = os.listdir(tmp_path)  # dated as if opened in the resume's second, by a process of a later-sorting pid
+    os.rename(tmp_path / name, tmp_path / f"events.out.tfevents.{int(time.time()) + 1:010d}.{socket.gethostname()}"
+              ".999999999.0")
+    resumed = ru.open_tensorboard(str(tmp_path), purge_step=6)  # a checkpoint of step 5
+    for step in (6, 7, 8):
+        resumed.add_scalar("x", 100 + step, step)
+    resumed.close()
+    assert tensorboard_tags(str(tmp_path))["x"] == [(s, s) for s in range(1, 6)] + [(s, 100 + s) for s in (6, 7, 8)]
 
 
 @pytest.mark.slow
