@@ -458,7 +458,9 @@ class ReplayBuffer:
         return self.data[: self.size, start:start + self.splits[3]]
 
     def state_dict(self):
-        return {"data": self.data[: self.size].cpu(), "ptr": self.ptr}
+        # a copy: torch.save writes a view's whole storage, so a slice of the preallocated tensor would fill every
+        # checkpoint with the empty rows too (an Ant checkpoint of 20k transitions: 290 MB)
+        return {"data": self.data[: self.size].to("cpu", copy=True), "ptr": self.ptr}
 
     def load_state_dict(self, state):
         self.size, self.ptr = len(state["data"]), state["ptr"]

@@ -135,6 +135,24 @@ def test_resume_after_sigkill_continues_exactly(shared, script):
     assert all(torch.equal(weights[k], v) for k, v in expected_weights.items())
 
 
+def test_a_checkpoint_holds_the_stored_transitions_only_and_gives_them_back():
+    """Not the preallocated rows nobody has filled: a replay of 10 transitions out of 10,000 is a few KB on disk."""
+    import io
+
+    import numpy as np
+
+    replay, rng = ru.ReplayBuffer(10_000, 100, 8, "cpu"), np.random.default_rng(0)
+    for _ in range(10):
+        replay.add(rng.normal(size=100), rng.normal(size=8), 1.0, rng.normal(size=100), False)
+    saved = io.BytesIO()
+    torch.save(replay.state_dict(), saved)
+    assert saved.tell() < 10 * 209 * 4 + 4096  # 10 rows of 209 floats and the file's own few KB (a full one: 8 MB)
+    saved.seek(0)
+    again = ru.ReplayBuffer(10_000, 100, 8, "cpu")
+    again.load_state_dict(torch.load(saved, weights_only=True))
+    assert (again.size, again.ptr) == (10, 10) and torch.equal(again.data[:10], replay.data[:10])
+
+
 def test_a_resume_in_the_killed_runs_second_still_hides_what_it_logged_after_the_checkpoint(tmp_path):
     """TensorBoard reads event files in name order (the second a file was opened, the host, the pid): a resume that
     opens its file in the second of the killed run's, whose pid sorts later, must still be read after it."""
