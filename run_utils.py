@@ -725,9 +725,9 @@ def open_tensorboard(run_dir: str, purge_step: int | None):
     # its purge would come before the values it must hide. So a resume opens its file in a later second (waiting
     # at most 3 s: a file dated further ahead came from another clock, and no wait here would help).
     if purge_step is not None:
-        opened = [int(m.group(1)) for m in map(EVENT_FILE.match, os.listdir(run_dir)) if m]
+        latest = max((int(m.group(1)) for m in map(EVENT_FILE.match, os.listdir(run_dir)) if m), default=-1)
         give_up = time.time() + 3
-        while opened and int(time.time()) <= max(opened) and time.time() < give_up:
+        while int(time.time()) <= latest and time.time() < give_up:
             time.sleep(0.05)
     return SummaryWriter(run_dir, purge_step=purge_step)
 

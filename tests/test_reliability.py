@@ -1,5 +1,6 @@
 """Kills, resumes, seeds, numerical faults and bad run directories: no run lost, no result corrupted."""
 
+import io
 import os
 import re
 import signal
@@ -9,6 +10,7 @@ import time
 from dataclasses import asdict
 from unittest import mock
 
+import numpy as np
 import pytest
 import torch
 from conftest import ROOT, TINY_ARGS, load_script, read_csv, run_in_process, run_script, signal_at, tensorboard_tags
@@ -137,10 +139,6 @@ def test_resume_after_sigkill_continues_exactly(shared, script):
 
 def test_a_checkpoint_holds_the_stored_transitions_only_and_gives_them_back():
     """Not the preallocated rows nobody has filled: a replay of 10 transitions out of 10,000 is a few KB on disk."""
-    import io
-
-    import numpy as np
-
     replay, rng = ru.ReplayBuffer(10_000, 100, 8, "cpu"), np.random.default_rng(0)
     for _ in range(10):
         replay.add(rng.normal(size=100), rng.normal(size=8), 1.0, rng.normal(size=100), False)
