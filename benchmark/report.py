@@ -301,9 +301,15 @@ def by_range(runs: list, window: int) -> pd.DataFrame:
         ["env_id", "method", "range_start", "seed"], kind="stable", ignore_index=True)
 
 
+def seed_means(means: dict) -> str:
+    """{1: 248.0, 3: 301.25} as '1: 248.0, 3: 301.2': which seed each mean is (one may be missing)."""
+    return ", ".join(f"{int(seed)}: {fmt(mean)}" for seed, mean in means.items())
+
+
 def range_ratios(ranges: pd.DataFrame) -> pd.DataFrame:
     """OFE/raw per algorithm, task and range of steps: the mean over seeds of each seed's mean in the range, where
-    a task has one OFE method and one raw method of the algorithm (as ratios()), and both have seeds in the range."""
+    a task has one OFE method and one raw method of the algorithm (as ratios()), and both have seeds in the range;
+    ofe_seeds and raw_seeds: {seed: its mean} (a seed that stopped early is missing from the later ranges)."""
     rows = []
     for (env_id, algo), group in ranges.groupby(["env_id", "algo"], sort=True):
         ofe, raw = group[group["role"] == "ofe"], group[group["role"] == "raw"]
@@ -312,8 +318,8 @@ def range_ratios(ranges: pd.DataFrame) -> pd.DataFrame:
         for start in sorted(set(ofe["range_start"]) & set(raw["range_start"])):
             o, r = ofe[ofe["range_start"] == start], raw[raw["range_start"] == start]
             rows.append({"env_id": env_id, "algo": algo, "range_start": int(start),
-                         "range_end": int(o["range_end"].iloc[0]), "ofe_seeds": list(o["mean"]),
-                         "raw_seeds": list(r["mean"]), "ratio": o["mean"].mean() / r["mean"].mean()})
+                         "range_end": int(o["range_end"].iloc[0]), "ofe_seeds": dict(zip(o["seed"], o["mean"])),
+                         "raw_seeds": dict(zip(r["seed"], r["mean"])), "ratio": o["mean"].mean() / r["mean"].mean()})
     return pd.DataFrame(rows, columns=["env_id", "algo", "range_start", "range_end", "ofe_seeds", "raw_seeds",
                                        "ratio"])
 
@@ -464,11 +470,11 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
                   f"{fmt(r.paper_table1_ratio, 2)} |" for _, r in ratio.iterrows()]
     if len(by_steps):
         lines += ["", f"OFE / raw by steps: each seed's mean step score in each {window:,}-step range (the random "
-                  "phase left out), seeds in order; the ratio divides the means over seeds.", "",
+                  "phase left out), as seed: mean; the ratio divides the means over seeds.", "",
                   "| task | algorithm | steps | OFE seeds | raw seeds | OFE / raw |",
                   "| --- | --- | --- | --- | --- | ---: |"]
         lines += [f"| {r.env_id} | {r.algo} | {r.range_start:,}-{r.range_end:,} | "
-                  f"{', '.join(fmt(x) for x in r.ofe_seeds)} | {', '.join(fmt(x) for x in r.raw_seeds)} | "
+                  f"{seed_means(r.ofe_seeds)} | {seed_means(r.raw_seeds)} | "
                   f"{fmt(r.ratio, 2)} |" for _, r in by_steps.iterrows()]
     lines += ["", "## Across tasks (Agarwal et al., NeurIPS 2021)", "",
               "Normalised score: a seed's actual score divided by the paper's Table 1 score of its algorithm's raw "

@@ -398,15 +398,22 @@ def atomic_json(path: str, obj):
 
 
 def eta_s(finished: list, running: list, pending: list, workers: int, now: float) -> float:
-    """Seconds the suite has left: each run's estimate (cost_s) scaled by how long the runs finished so far took
-    against theirs (1 before any), the running ones less the time they have had, the pending ones given in turn to
-    the first worker free, as the launcher does. `finished`: (cost_s, seconds) of each run that finished;
-    `running`: (cost_s, start time); `pending`: cost_s, in launch order."""
-    pace = sum(s for _, s in finished) / sum(c for c, _ in finished) if finished else 1.0
-    free = [max(pace * c - (now - t0), 0.0) for c, t0 in running] + [0.0] * max(workers - len(running), 0)
+    """Seconds the suite has left: each run's estimate (cost_s) scaled by how long the finished runs of its kind
+    took against theirs (1 before any), the running ones less the time they have had, the pending ones given in
+    turn to the first worker free, as the launcher does. A run's kind: whether its estimate is measured (this
+    CPU's finished runs, or its own evaluations) or the speed table's; a measured estimate is already this
+    machine's pace, so the table's runs running slow must not slow it again. `finished`: (cost_s, seconds,
+    measured) of each run that finished; `running`: (cost_s, start time, measured); `pending`: (cost_s,
+    measured), in launch order."""
+    def pace(measured: bool) -> float:
+        took = [(c, s) for c, s, m in finished if m == measured]
+        return sum(s for _, s in took) / sum(c for c, _ in took) if took else 1.0
+
+    paces = {True: pace(True), False: pace(False)}
+    free = [max(paces[m] * c - (now - t0), 0.0) for c, t0, m in running] + [0.0] * max(workers - len(running), 0)
     heapq.heapify(free)  # when each worker is next free
-    for c in pending:
-        heapq.heappush(free, heapq.heappop(free) + pace * c)
+    for c, m in pending:
+        heapq.heappush(free, heapq.heappop(free) + paces[m] * c)
     return max(free, default=0.0)
 
 
@@ -433,12 +440,13 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
     busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
     # the ETA's ledger: runs not started, running (since when), finished (estimate against time taken). Ray starts
     # what it has CPUs for and queues the rest, unseen from here: its submitted runs stay pending until they end.
-    pending, started, finished = {run["key"]: run["cost_s"] for run in todo}, {}, []
+    pending, started, finished = {run["key"]: (run["cost_s"], run["speed_from"] != "table") for run in todo}, {}, []
 
     def progress(event, run, code=None, seconds=None):
         if event == "start":
             if args.launcher != "ray":
-                started[run["key"]] = (pending.pop(run["key"]), time.time())
+                cost, measured = pending.pop(run["key"])
+                started[run["key"]] = (cost, time.time(), measured)
             counts["running"] += 1
             word = "resume" if "--resume" in run["command"] else "start" + run.get("lost", "")
         elif event == "skip":
@@ -446,11 +454,14 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
             counts["skipped"] += 1
             word = "skip (another process finished it or is training it)"
         else:  # seconds: the launcher's measure of the run (Ray's from the run's start on its node, not its queue)
-            cost = started.pop(run["key"])[0] if run["key"] in started else pending.pop(run["key"])
+            if run["key"] in started:
+                cost, _, measured = started.pop(run["key"])
+            else:
+                cost, measured = pending.pop(run["key"])
             counts["running"] -= 1
             counts["done" if code == 0 else "failed"] += 1
             if code == 0:  # a failed run's time says nothing of how fast the others go
-                finished.append((cost, seconds))
+                finished.append((cost, seconds, measured))
                 # a resumed run's time is its own (the wall_time_s of its kept steps, over every invocation): the
                 # harness saw only this invocation's part of its steps
                 store.write_run_summary(run["run_dir"], run["steps"], None if "--resume" in run["command"] else seconds)
@@ -533,7 +544,8 @@ def main(args: Args) -> int:
         print(f"run.py: warning: --workers {workers} is more than this machine's {plural(cores(), 'core')}: the "
               "runs share them, each runs slower, and the plan's hours (one core a run) are too low", file=sys.stderr,
               flush=True)
-    wall = eta_s([], [], [run["cost_s"] for run in todo], workers, 0.0) / 3600  # a run is not split over workers
+    # a run is not split over workers
+    wall = eta_s([], [], [(run["cost_s"], False) for run in todo], workers, 0.0) / 3600
     print(f"suite {args.suite}: {plural(len(runs), 'run')}, "
           f"{len(runs) - len(todo) - elsewhere - len(damaged)} finished already, "
           + (f"{elsewhere} running in another process (left to it), " if elsewhere else "")

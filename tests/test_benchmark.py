@@ -204,16 +204,27 @@ def test_the_eta_counts_the_runs_under_way_and_the_pace_of_the_finished_ones():
     now = 1000.0
     # before any run ends: the plan's estimates; the running one has 50 s left, so the second pending one starts
     # then, on that worker, and ends at 150 s
-    assert harness_module.eta_s([], [(100, now - 50)], [100, 100], 2, now) == 150
+    assert harness_module.eta_s([], [(100, now - 50, False)], [(100, False), (100, False)], 2, now) == 150
     # a short run ended on time while a long one ran beside it: the long one has 200 s left, the next one 300 s on
     # the free worker (the ETA once divided the time so far by the finished runs' estimates alone: 600 s here)
-    assert harness_module.eta_s([(100, 100)], [(300, now - 100)], [300], 2, now) == 300
+    assert harness_module.eta_s([(100, 100, False)], [(300, now - 100, False)], [(300, False)], 2, now) == 300
     # the finished runs took twice their estimates: so will the rest
-    assert harness_module.eta_s([(100, 200)], [], [100], 1, now) == 200
-    assert harness_module.eta_s([(100, 200)], [(100, now - 500)], [], 1, now) == 0  # overdue, not negative
+    assert harness_module.eta_s([(100, 200, False)], [], [(100, False)], 1, now) == 200
+    assert harness_module.eta_s([(100, 200, False)], [(100, now - 500, False)], [], 1, now) == 0  # overdue
     # one run is not shared among workers: one of 400 s left on 4 workers is 400 s, not 100
-    assert harness_module.eta_s([], [], [400], 4, now) == 400
+    assert harness_module.eta_s([], [], [(400, False)], 4, now) == 400
     assert harness_module.hms(30 * 3600 + 61) == "30:01:01"  # past a day, as it is
+
+
+def test_the_eta_scales_a_measured_estimate_only_by_the_measured_runs_pace():
+    now = 1000.0
+    # a table-estimated run took twice its estimate; a run whose estimate is this machine's own speed (finished
+    # runs on this CPU, or its own evaluations) is not slowed again by it (it once was: 400 s here)
+    assert harness_module.eta_s([(100, 200, False)], [], [(200, True)], 1, now) == 200
+    assert harness_module.eta_s([(100, 200, False)], [(200, now - 50, True)], [], 1, now) == 150
+    # the table's runs still take the table's pace, and measured runs the measured runs' pace
+    assert harness_module.eta_s([(100, 200, False)], [], [(100, False)], 1, now) == 200
+    assert harness_module.eta_s([(100, 150, True)], [], [(100, True), (100, False)], 1, now) == 250
 
 
 def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path, capfd):

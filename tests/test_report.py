@@ -326,8 +326,9 @@ def test_ofe_over_raw_by_range_of_steps_by_hand(tmp_path):
     ratio = report.range_ratios(report.by_range(runs, 20_000)).set_index("range_start")
     # (0, 20k]: OFE seeds 5 and 15 (mean 10) over raw 5 and 10 (7.5); (20k, 40k]: 25 and 30 over 10 and 20;
     # (40k, 60k]: 45 and 50 over raw seed 1's 20, the one raw seed there
-    assert ratio.loc[0, "ofe_seeds"] == [5, 15] and ratio.loc[0, "raw_seeds"] == [5, 10]
-    assert ratio.loc[40_000, "raw_seeds"] == [20]
+    assert ratio.loc[0, "ofe_seeds"] == {1: 5, 2: 15} and ratio.loc[0, "raw_seeds"] == {1: 5, 2: 10}
+    assert ratio.loc[40_000, "raw_seeds"] == {1: 20}  # seed 2 stopped at 40k: named by what is there
+    assert report.seed_means(ratio.loc[40_000, "ofe_seeds"]) == "1: 45.0, 2: 50.0"
     assert ratio["ratio"].tolist() == pytest.approx([10 / 7.5, 27.5 / 15, 47.5 / 20])
     # a random phase of 10k: the evaluation at 10k is left out of the first range, the one at 20k stays
     for r in runs:
@@ -336,7 +337,7 @@ def test_ofe_over_raw_by_range_of_steps_by_hand(tmp_path):
     assert (learnt["SAC (OFE)", 1, 0], learnt["SAC", 2, 0], learnt["SAC (OFE)", 1, 20_000]) == (10, 15, 25)
     out = report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
     assert len(out["range_ratios"]) == 3 and len(pd.read_csv(tmp_path / "out" / "ranges.csv")) == 11
-    assert "| Hopper-v4 | SAC | 20,000-40,000 | 25.0, 30.0 | 10.0, 20.0 | 1.83 |" in \
+    assert "| Hopper-v4 | SAC | 20,000-40,000 | 1: 25.0, 2: 30.0 | 1: 10.0, 2: 20.0 | 1.83 |" in \
         (tmp_path / "out" / "report.md").read_text()
 
 
