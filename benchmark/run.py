@@ -433,8 +433,6 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         os.makedirs(run["run_dir"], exist_ok=True)
         run["lost"] = lost_text(run, states[run["key"]])  # said as it starts: by then the run is overwriting them
         run["command"] = final_command(run, states[run["key"]])
-        atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
-            "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")} | {"suite": args.suite})
 
     t0, counts = time.time(), {"running": 0, "done": 0, "failed": 0, "skipped": 0}
     busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
@@ -444,6 +442,12 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
 
     def progress(event, run, code=None, seconds=None):
         if event == "start":
+            # run.json says which command made the evaluations there, so it is written as that command starts: not
+            # for a run whose turn never came (a Ctrl-C, a Ray cluster not found), whose evaluations are an older
+            # command's (status() once took such a run, its command changed, as finished)
+            atomic_json(os.path.join(run["run_dir"], "run.json"), {k: run[k] for k in (
+                "env_id", "method", "label", "algo", "role", "seed", "script", "steps", "command")}
+                | {"suite": args.suite})
             if args.launcher != "ray":
                 cost, measured = pending.pop(run["key"])
                 started[run["key"]] = (cost, time.time(), measured)

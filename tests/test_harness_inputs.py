@@ -122,6 +122,30 @@ def test_a_run_whose_evaluations_lost_rows_after_it_ended_is_damaged_and_kept(tm
     assert "0 finished already, 2 to run" in out[0] and out[2].endswith(" --overwrite")
 
 
+def test_a_run_whose_command_changed_stays_changed_when_its_turn_never_comes(tmp_path, monkeypatch):
+    """run.json names the command that made a run's evaluations. The harness wrote the new command into it before
+    launching anything, so a run whose turn never came (here: no Ray cluster to connect to) kept an older
+    command's evaluations under the new command's name, and the next plan took it as finished."""
+    import ray
+
+    results = tmp_path / "smoke"
+    flags = ["--suite", "smoke", "--methods", "sac", "--seeds", "1", "--results-dir", str(results)]
+    (run,) = harness_module.plan(harness_module.parse(flags))
+    old = ended_run(results / "Hopper-v4" / "sac" / "seed1", [200, 400], model_steps=400)
+    made_by = {"command": [*run["command"][:-2], "--gamma", "0.9", *run["command"][-2:]]}  # another suite's flag
+    (old / "run.json").write_text(json.dumps(made_by))
+    assert harness_module.status(run) == "changed"
+
+    def no_cluster(**kwargs):
+        raise ConnectionError("Could not find any running Ray instance.")
+
+    monkeypatch.setattr(ray, "init", no_cluster)
+    with pytest.raises(SystemExit, match="no Ray cluster to connect to"):
+        harness_module.main(harness_module.parse(flags + ["--launcher", "ray", "--ray-address", "auto"]))
+    assert json.loads((old / "run.json").read_text()) == made_by
+    assert harness_module.status(run) == "changed"  # still to run again, not taken as the new command's
+
+
 def test_a_run_that_ended_as_its_model_says_is_not_damaged(tmp_path):
     results = tmp_path / "smoke"
     base = results / "Hopper-v4" / "sac"

@@ -2,6 +2,8 @@
 a last line that says where model.pt is and how to score it (issue 41, item 2)."""
 
 import re
+import time
+from types import SimpleNamespace
 
 import pytest
 import tyro
@@ -75,7 +77,9 @@ class NullWriter:
 def test_heartbeat_fires_only_progress_s_after_the_last_line(monkeypatch, capsys):
     # A fake clock, not a real run's stdout: a starved machine can take 30 s between a tiny run's lines
     clock = FakeClock()
-    monkeypatch.setattr(ru.time, "time", clock.time)
+    # run_utils's own clock only (its name `time`): patching time.time itself changed every caller's clock,
+    # pytest's and torch's included, for the whole test
+    monkeypatch.setattr(ru, "time", SimpleNamespace(time=clock.time, strftime=time.strftime, gmtime=time.gmtime))
     run = object.__new__(ru.Run)
     run.args, run.writer = {"total_timesteps": 1000, "seed": 1}, NullWriter()
     run.t_line, run.step_line = clock.now, 100
