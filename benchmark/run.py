@@ -417,6 +417,11 @@ def eta_s(finished: list, running: list, pending: list, workers: int, now: float
     return max(free, default=0.0)
 
 
+def estimate(run: dict) -> tuple:
+    """A run's entry in the ETA's ledger: its estimate, and whether it is measured on this CPU (not the table's)."""
+    return run["cost_s"], run["speed_from"] != "table"
+
+
 def plural(n: int, word: str) -> str:
     return f"{n} {word}" + ("" if n == 1 else "s")
 
@@ -438,7 +443,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
     busy = "submitted" if args.launcher == "ray" else "running"  # Ray queues what it cannot start yet
     # the ETA's ledger: runs not started, running (since when), finished (estimate against time taken). Ray starts
     # what it has CPUs for and queues the rest, unseen from here: its submitted runs stay pending until they end.
-    pending, started, finished = {run["key"]: (run["cost_s"], run["speed_from"] != "table") for run in todo}, {}, []
+    pending, started, finished = {run["key"]: estimate(run) for run in todo}, {}, []
 
     def progress(event, run, code=None, seconds=None):
         if event == "start":
@@ -548,8 +553,7 @@ def main(args: Args) -> int:
         print(f"run.py: warning: --workers {workers} is more than this machine's {plural(cores(), 'core')}: the "
               "runs share them, each runs slower, and the plan's hours (one core a run) are too low", file=sys.stderr,
               flush=True)
-    # a run is not split over workers
-    wall = eta_s([], [], [(run["cost_s"], False) for run in todo], workers, 0.0) / 3600
+    wall = eta_s([], [], list(map(estimate, todo)), workers, 0.0) / 3600  # a run is not split over workers
     print(f"suite {args.suite}: {plural(len(runs), 'run')}, "
           f"{len(runs) - len(todo) - elsewhere - len(damaged)} finished already, "
           + (f"{elsewhere} running in another process (left to it), " if elsewhere else "")
