@@ -21,8 +21,10 @@ import re
 import secrets
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 import time
 
 import gymnasium as gym
@@ -41,23 +43,47 @@ def fail(message: str):
     raise Refusal(message)
 
 
+class Terminated(KeyboardInterrupt):
+    """A SIGTERM (`kill`, a batch scheduler's time limit, `docker stop`), raised where the program is, as Ctrl-C
+    raises KeyboardInterrupt: the same unwinding keeps what a Ctrl-C keeps. `signum` tells the harness's launcher
+    which signal to pass on to its runs."""
+
+    signum = signal.SIGTERM
+
+
+def _terminated(signum, frame):
+    raise Terminated
+
+
+def stop_on_sigterm():
+    """Make a SIGTERM end this program as Ctrl-C does, not at once. Also the one way to stop it gracefully when it
+    runs as a background job of a script, which starts with Ctrl-C (SIGINT) ignored. A SIGTERM already ignored or
+    handled stays so; only the main thread may set a handler."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminated)
+
+
 def one_line_errors(main):
     """Decorate a script's main: a refusal anywhere in the run becomes '<script>: error: <message>' (status 1), Ctrl-C
-    '<script>: interrupted' with what is kept to go on from (status 130)."""
+    '<script>: interrupted' with what is kept to go on from (status 130), a SIGTERM the same line with 'terminated'
+    (status 143, the shell's for it)."""
     prog = os.path.basename(inspect.getfile(main))
 
     @functools.wraps(main)
     def wrapped(*args, **kwargs):
+        if main.__module__ == "__main__":  # a program of its own (in-process callers keep their handlers)
+            stop_on_sigterm()
         try:
             return main(*args, **kwargs)
         except Refusal as e:
             raise SystemExit(f"{prog}: error: {e}") from None
-        except KeyboardInterrupt:  # Ctrl-C: what the run keeps, in one line, and the shell's status for SIGINT
-            print(f"{prog}: interrupted" + "".join(f"; {kept()}" for _, kept in _held_locks.values()),
+        except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM: what the run keeps, in one line, and the shell's status
+            said = "terminated" if isinstance(e, Terminated) else "interrupted"
+            print(f"{prog}: {said}" + "".join(f"; {kept()}" for _, kept in _held_locks.values()),
                   file=sys.stderr, flush=True)
             if main.__module__ != "__main__":  # called in-process (a test, a notebook): the caller's to handle
                 raise
-            raise SystemExit(130) from None
+            raise SystemExit(143 if isinstance(e, Terminated) else 130) from None
         finally:  # the run is over, however it ended: its directory is free (an in-process caller may go on)
             for run_dir in list(_held_locks):
                 release_run_lock(run_dir)

@@ -59,34 +59,39 @@ def run_local(runs: list, workers: int, progress, still_to_run=lambda run: True)
                 log.close()
                 results[run["key"]] = (proc.returncode, time.time() - t0, log_tail(log.name))
                 progress("end", run, proc.returncode, results[run["key"]][1])
-    except KeyboardInterrupt:  # stop the runs; their checkpoints let the same command resume them
-        stop(list(running))
+    except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM (run_utils.Terminated): stop the runs; the same command
+        # resumes them from their checkpoints
+        stop(list(running), getattr(e, "signum", signal.SIGINT))
         raise
     return results
 
 
-def stop(procs: list, own_line_s: float = 5.0, grace_s: float = 30.0, term_s: float = 10.0):
-    """Stop the runs after a Ctrl-C. A terminal's Ctrl-C reaches them as well (the harness's process group), and each
-    ends in its own line of what it keeps, which a SIGTERM on its heels would cut: so wait for that first (a script
-    exits within a second of it). A run still going after `own_line_s` is taken not to have had it (a SIGINT sent to
-    the harness alone) and gets it now; one still going `grace_s` later gets SIGTERM, and `term_s` after that
-    SIGKILL."""
-    # The harness ignores a second Ctrl-C while it waits (the runs get it as well, and may end at once with it); only
-    # the main thread may touch the handler, and a handler set from C (None) is left as it is.
-    main = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not None
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+def stop(procs: list, signum: int = signal.SIGINT, own_line_s: float = 5.0, grace_s: float = 30.0,
+         term_s: float = 10.0):
+    """Stop the runs after a Ctrl-C (signum SIGINT) or a SIGTERM. A terminal's Ctrl-C reaches them as well (the
+    harness's process group), as does a scheduler's SIGTERM to the job's processes, and each ends in its own line of
+    what it keeps, which a second signal on its heels would cut: so wait for that first (a script exits within a
+    second of it). A run still going after `own_line_s` is taken not to have had it (a signal sent to the harness
+    alone) and gets it now; after a Ctrl-C one still going `grace_s` later gets SIGTERM (a background job of a script
+    starts with SIGINT ignored; the scripts end in their line on SIGTERM too) and `term_s` after that SIGKILL; after
+    a SIGTERM, SIGKILL `grace_s` later."""
+    # The harness ignores a second Ctrl-C or SIGTERM while it waits (the runs get it as well, and may end at once
+    # with it); only the main thread may touch the handlers, and a handler set from C (None) is left as it is.
+    handled = (signal.SIGINT, signal.SIGTERM)
+    main = threading.current_thread() is threading.main_thread()
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in handled if main and signal.getsignal(s) is not None}
+    steps = ((None, own_line_s), (signum, grace_s)) + (((signal.SIGTERM, term_s),) if signum == signal.SIGINT else ())
     try:
-        for signum, wait_s in ((None, own_line_s), (signal.SIGINT, grace_s), (signal.SIGTERM, term_s),
-                               (signal.SIGKILL, float("inf"))):
+        for sent, wait_s in (*steps, (signal.SIGKILL, float("inf"))):
             for proc in procs:
-                if signum is not None and proc.poll() is None:
-                    proc.send_signal(signum)
+                if sent is not None and proc.poll() is None:
+                    proc.send_signal(sent)
             deadline = time.monotonic() + wait_s
             while any(proc.poll() is None for proc in procs) and time.monotonic() < deadline:
                 time.sleep(0.1)
     finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def run_ray(runs: list, address: str | None, progress) -> dict:

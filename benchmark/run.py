@@ -23,6 +23,7 @@ import importlib
 import json
 import os
 import shlex
+import signal
 import statistics
 import sys
 import time
@@ -611,11 +612,16 @@ def parse(argv: list) -> Args:
 
 if __name__ == "__main__":
     try:
-        sys.exit(main(parse(sys.argv[1:])))
-    except KeyboardInterrupt:  # Ctrl-C: launch.py has stopped the runs; the finished ones and checkpoints stay
-        print("run.py: interrupted; the finished runs and each stopped run's last checkpoint are kept: the same "
-              "command goes on from them", file=sys.stderr)
-        sys.exit(130)
+        parsed = parse(sys.argv[1:])
+        import run_utils  # on the path once parsed (report.cli): its SIGTERM handling is the scripts'
+
+        run_utils.stop_on_sigterm()
+        sys.exit(main(parsed))
+    except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM: launch.py has stopped the runs; their checkpoints stay
+        terminated = getattr(e, "signum", None) == signal.SIGTERM  # run_utils.Terminated
+        print(f"run.py: {'terminated' if terminated else 'interrupted'}; the finished runs and each stopped run's last "
+              "checkpoint are kept: the same command goes on from them", file=sys.stderr)
+        sys.exit(143 if terminated else 130)
     except BrokenPipeError:  # the plan piped into `head`: what it printed is what was asked for
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more
         sys.exit(1)

@@ -179,6 +179,57 @@ def test_ctrl_c_lets_each_run_end_in_its_own_line(tmp_path, group):
         assert (d / "log.txt").read_text().splitlines()[-1] == "stand-in: interrupted; its checkpoint is kept"
 
 
+# A stand-in that says each signal it gets: SIGINT it notes and goes on, SIGTERM it notes and ends on
+SAYS_SIGNALS = """import signal, sys, time
+signal.signal(signal.SIGINT, lambda *_: print("SIGINT", flush=True))
+signal.signal(signal.SIGTERM, lambda *_: (print("SIGTERM", flush=True), sys.exit(143)))
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_sigterm_to_the_harness_reaches_its_runs_as_sigterm_once():
+    """Stopped by a SIGTERM, the launcher passes SIGTERM on (a run that ignores Ctrl-C, as a script's background
+    job does, must not wait out a Ctrl-C's grace), and sends it once: a second would cut the run's own line."""
+    import launch
+
+    proc = subprocess.Popen([sys.executable, "-c", SAYS_SIGNALS], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "ready\n"
+        launch.stop([proc], signal.SIGTERM, own_line_s=0.1, grace_s=30, term_s=30)
+        assert proc.returncode == 143
+        assert proc.stdout.read().splitlines() == ["SIGTERM"]
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+
+
+@pytest.mark.slow
+def test_a_sigterm_stops_a_background_harness_and_its_runs_in_their_lines(tmp_path):
+    """A harness started as a script's background job (SIGINT ignored, inherited by its runs) and stopped with
+    `kill`: each run ends in its own line, the harness in its own, with SIGTERM's status."""
+    # a run long enough to outlast the harness's wait for its own line (launch.stop's own_line_s)
+    cmd = [sys.executable, os.path.join(ROOT, "benchmark", "run.py"), "--suite", "smoke", "--methods", "sac",
+           "--seeds", "1", "--results-dir", str(tmp_path), "--", "--total-timesteps", "100000"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: (os.setpgrp(), signal.signal(signal.SIGINT, signal.SIG_IGN)))
+    try:
+        for line in proc.stdout:
+            if "start: Hopper-v4/sac/seed1" in line:
+                break
+        log = tmp_path / "Hopper-v4" / "sac" / "seed1" / "log.txt"
+        while "step " not in log.read_text():  # the run's handlers are set by its first progress line
+            time.sleep(0.1)
+        os.kill(proc.pid, signal.SIGTERM)  # the harness alone, as `kill <pid>` does
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith("run.py: terminated; ")
+    assert log.read_text().strip().splitlines()[-1].startswith("sac_ofe.py: terminated; ")
+
+
 @pytest.mark.parametrize("ignores", [("SIGINT",), ("SIGINT", "SIGTERM")])
 def test_a_run_that_ignores_ctrl_c_is_terminated_and_then_killed(ignores):
     import launch

@@ -170,15 +170,20 @@ def test_a_resume_in_the_killed_runs_second_still_hides_what_it_logged_after_the
     assert tensorboard_tags(str(tmp_path))["x"] == [(s, s) for s in range(1, 6)] + [(s, 100 + s) for s in (6, 7, 8)]
 
 
+# SIGTERM: `kill`, a scheduler's time limit, the harness stopping a run that ignores Ctrl-C (a background job's)
 @pytest.mark.slow
-def test_ctrl_c_ends_a_training_in_one_line_that_names_its_checkpoint(tmp_path):
+@pytest.mark.parametrize("signum, code, said",
+                         [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+                         ids=["Ctrl-C", "SIGTERM"])
+def test_ctrl_c_or_a_sigterm_ends_a_training_in_one_line_that_names_its_checkpoint(tmp_path, signum, code, said):
     script, out = "sac_ofe.py", tmp_path / "run"
     cmd = [sys.executable, os.path.join(ROOT, script), *RUNS[script], "--checkpoint-frequency", "300",
            "--output-dir", str(out)]
-    code, err, _ = signal_at(cmd, "step 400/")  # past the first checkpoint (kill_past_the_first_checkpoint's)
-    assert code == 130 and "Traceback" not in err, err
+    # past the first checkpoint (kill_past_the_first_checkpoint's)
+    returncode, err, _ = signal_at(cmd, "step 400/", signum=signum)
+    assert returncode == code and "Traceback" not in err, err
     checkpoint = out / "checkpoint.pt"
-    assert err.strip().splitlines()[-1] == (f"{script}: interrupted; the last good checkpoint is kept in {checkpoint}: "
+    assert err.strip().splitlines()[-1] == (f"{script}: {said}; the last good checkpoint is kept in {checkpoint}: "
                                             "--resume goes on from it")
     run_in_process(script, *RUNS[script], "--checkpoint-frequency", "300", "--output-dir", out, "--resume")
     assert [r["global_step"] for r in read_csv(out / "evaluations.csv")] == ["200", "400", "600"]
