@@ -219,7 +219,8 @@ def test_a_sigterm_stops_a_background_harness_and_its_runs_in_their_lines(tmp_pa
             if "start: Hopper-v4/sac/seed1" in line:
                 break
         log = tmp_path / "Hopper-v4" / "sac" / "seed1" / "log.txt"
-        while "step " not in log.read_text():  # the run's handlers are set by its first progress line
+        # the run's handlers are set by its first progress line (a harness that ended first fails below, not hangs)
+        while "step " not in log.read_text() and proc.poll() is None:
             time.sleep(0.1)
         os.kill(proc.pid, signal.SIGTERM)  # the harness alone, as `kill <pid>` does
         _, err = proc.communicate(timeout=120)
