@@ -55,6 +55,12 @@ def _terminated(signum, frame):
     raise Terminated
 
 
+def stopped(e: KeyboardInterrupt) -> tuple[str, int]:
+    """How a program stopped by Ctrl-C or a SIGTERM says so, and the shell's status for it (128 + the signal)."""
+    signum = getattr(e, "signum", signal.SIGINT)  # Terminated carries SIGTERM's
+    return ("terminated" if signum == signal.SIGTERM else "interrupted"), 128 + signum
+
+
 def stop_on_sigterm():
     """Make a SIGTERM end this program as Ctrl-C does, not at once. Also the one way to stop it gracefully when it
     runs as a background job of a script, which starts with Ctrl-C (SIGINT) ignored. A SIGTERM already ignored or
@@ -78,12 +84,12 @@ def one_line_errors(main):
         except Refusal as e:
             raise SystemExit(f"{prog}: error: {e}") from None
         except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM: what the run keeps, in one line, and the shell's status
-            said = "terminated" if isinstance(e, Terminated) else "interrupted"
+            said, status = stopped(e)
             print(f"{prog}: {said}" + "".join(f"; {kept()}" for _, kept in _held_locks.values()),
                   file=sys.stderr, flush=True)
             if main.__module__ != "__main__":  # called in-process (a test, a notebook): the caller's to handle
                 raise
-            raise SystemExit(143 if isinstance(e, Terminated) else 130) from None
+            raise SystemExit(status) from None
         finally:  # the run is over, however it ended: its directory is free (an in-process caller may go on)
             for run_dir in list(_held_locks):
                 release_run_lock(run_dir)

@@ -618,10 +618,11 @@ if __name__ == "__main__":
         run_utils.stop_on_sigterm()
         sys.exit(main(parsed))
     except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM: launch.py has stopped the runs; their checkpoints stay
-        terminated = getattr(e, "signum", None) == signal.SIGTERM  # run_utils.Terminated
-        print(f"run.py: {'terminated' if terminated else 'interrupted'}; the finished runs and each stopped run's last "
-              "checkpoint are kept: the same command goes on from them", file=sys.stderr)
-        sys.exit(143 if terminated else 130)
+        signum = getattr(e, "signum", signal.SIGINT)  # run_utils.Terminated's is SIGTERM
+        said = "terminated" if signum == signal.SIGTERM else "interrupted"
+        print(f"run.py: {said}; the finished runs and each stopped run's last checkpoint are kept: the same command "
+              "goes on from them", file=sys.stderr)
+        sys.exit(128 + signum)  # the shell's status for the signal
     except BrokenPipeError:  # the plan piped into `head`: what it printed is what was asked for
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more
         sys.exit(1)

@@ -255,9 +255,13 @@ def main(args: Args) -> int:
 
 if __name__ == "__main__":
     cli = report.cli(Args)
+    import run_utils  # the scripts' SIGTERM handling: a `kill` ends the check as Ctrl-C does
+
+    run_utils.stop_on_sigterm()
     try:
         sys.exit(main(cli))
-    except KeyboardInterrupt:  # Ctrl-C: each finished run's files are on disk; the run under way has no checkpoint
-        print(f"sb3_check.py: interrupted; the finished runs are kept in {os.path.join(cli.output, 'runs')}: the same "
+    except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM: each finished run's files are on disk; the run under way has
+        said, status = run_utils.stopped(e)  # no checkpoint
+        print(f"sb3_check.py: {said}; the finished runs are kept in {os.path.join(cli.output, 'runs')}: the same "
               "command goes on from them (the run under way starts again)", file=sys.stderr)
-        sys.exit(130)
+        sys.exit(status)

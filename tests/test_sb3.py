@@ -4,6 +4,7 @@
 import inspect
 import math
 import os
+import signal
 import subprocess
 import sys
 
@@ -338,12 +339,16 @@ def run_check(output, **flags):
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_the_learning_check_is_one_line_and_keeps_the_finished_runs(tmp_path):
+@pytest.mark.parametrize("signum, code, said",
+                         [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+                         ids=["Ctrl-C", "SIGTERM"])
+def test_ctrl_c_or_a_sigterm_in_the_learning_check_is_one_line_and_keeps_the_finished_runs(tmp_path, signum, code,
+                                                                                            said):
     flags = {"algos": ("SAC", "TD3"), "sac_seeds": (1,), "td3_seeds": (1,), "eval_frequency": 100}
     # TD3's first evaluation: SAC's run is finished, TD3's has 200 steps to go
-    code, err, _ = signal_at(check_cmd(tmp_path, **flags), "TD3 seed 1 step 100", env=CHECK_ENV)
-    assert code == 130 and "Traceback" not in err, err[-3000:]
-    assert err.strip().splitlines()[-1] == (f"sb3_check.py: interrupted; the finished runs are kept in "
+    got, err, _ = signal_at(check_cmd(tmp_path, **flags), "TD3 seed 1 step 100", signum=signum, env=CHECK_ENV)
+    assert got == code and "Traceback" not in err, err[-3000:]
+    assert err.strip().splitlines()[-1] == (f"sb3_check.py: {said}; the finished runs are kept in "
                                             f"{tmp_path / 'runs'}: the same command goes on from them (the run "
                                             "under way starts again)")
     assert (tmp_path / "runs" / "SAC__seed1" / "summary.json").exists()
