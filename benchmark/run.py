@@ -92,6 +92,42 @@ def measured_sps(results_dir: str, cpu: str) -> dict:
     return {key: statistics.median(values) for key, values in speeds.items()}
 
 
+# Flags that leave a run's cost as it is (each with the number of words it takes after it): the seed, the names
+# and folder it writes, how it starts, and the temperature, fixed or tuned (one scalar's step; on the AMD EPYC
+# medium-alpha's Walker2d-v4 SAC with alpha 0.2 made 65.5 SPS, medium's tuned SAC 64.5 and 64.9 beside the same load)
+COST_NEUTRAL = {"--seed": 1, "--exp-name": 1, "--output-dir": 1, "--overwrite": 0, "--resume": 0, "--alpha": 1,
+                "--autotune": 0, "--no-autotune": 0}
+
+
+def cost_key(command) -> tuple:
+    """What a run's speed depends on, from its command line (interpreter, script, flags): the script's name and
+    every word but COST_NEUTRAL's flags and their values, in order (the harness writes a method's flags in one
+    order)."""
+    kept, words, i = [os.path.basename(command[1])], list(command[2:]), 0
+    while i < len(words):
+        skip = COST_NEUTRAL.get(words[i])
+        if skip is None:
+            kept.append(words[i])
+        i += 1 + (skip or 0)
+    return tuple(kept)
+
+
+def alike_sps(results_dir: str, cpu: str) -> dict:
+    """{cost_key: the median SPS of the finished runs with that key on this CPU model}, over every suite's folder
+    beside the suite's own (benchmark/results/*): a method with another temperature, or a suite with the same runs
+    under another name, has no finished run of its own, and the CPU table's figure can be off twice over."""
+    speeds = {}
+    for path in glob.glob(os.path.join(os.path.dirname(results_dir), "*", "*", "*", "seed*", "run_summary.json")):
+        try:
+            summary, run = report.read_json(path), report.read_json(os.path.join(os.path.dirname(path), "run.json"))
+            sps, same_cpu, key = float(summary["sps"]), summary["cpu"] == cpu, cost_key(run["command"])
+        except (OSError, ValueError, KeyError, TypeError, IndexError):
+            continue  # no run.json, or one that cannot be read: no command to match
+        if same_cpu and sps > 0:
+            speeds.setdefault(key, []).append(sps)
+    return {key: statistics.median(values) for key, values in speeds.items()}
+
+
 def own_sps(run_dir: str, random_steps: int):
     """An unfinished run's own speed while it learnt: steps per wall-clock second between its first and last
     evaluations past its random phase (wall_time_s counts on across resumes; the pre-training falls before the
@@ -158,6 +194,7 @@ def plan(args: Args) -> list:
     steps = args.total_timesteps or suite.total_timesteps
     cpu, runs = report.cpu_name(), []  # the estimate takes this CPU model's measured speeds where it has them
     measured = measured_sps(results_folder(args), cpu)  # and the suite's own finished runs' on it, before those
+    alike = alike_sps(results_folder(args), cpu)  # then those of other suites' runs of the same command
     for env_id in envs:
         for key in methods:
             method = suites.METHODS[key]
@@ -173,11 +210,15 @@ def plan(args: Args) -> list:
                            "--seed", str(seed), "--exp-name", key.replace("-", "_"),
                            "--total-timesteps", str(steps), "--checkpoint-frequency", str(suite.checkpoint_frequency),
                            "--threads", "1", *flags, "--output-dir", run_dir]
+                sps, speed_from = measured.get((env_id, key)), "finished"
+                if sps is None:
+                    sps, speed_from = alike.get(cost_key(command)), "alike"
+                if sps is None:
+                    sps, speed_from = suites.estimated_sps(method, cpu), "table"
                 runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
                              "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
                              "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,
-                             "cost_s": steps / measured.get((env_id, key), suites.estimated_sps(method, cpu)),
-                             "speed_from": "finished" if (env_id, key) in measured else "table", "flags": flags,
+                             "cost_s": steps / sps, "speed_from": speed_from, "flags": flags,
                              "random_steps": suites.random_steps(method.script, flags)})
     for run in runs:  # a task the scripts refuse as their runs start (tests/test_errors.py) is refused here, once
         kwargs = env_kwargs(run["flags"])
@@ -520,8 +561,11 @@ def speed_note(cpu: str) -> str:
 
 def measured_note(todo: list) -> str:
     known = sum(run["speed_from"] == "finished" for run in todo)
+    alike = sum(run["speed_from"] == "alike" for run in todo)
     own = sum(run["speed_from"] == "own" for run in todo)
     return ((f"; {known} of them at the speed of the same task and method's finished runs on this CPU" if known else "")
+            + (f"; {alike} at the speed of other suites' finished runs of the same command bar the seed and temperature"
+               " on this CPU" if alike else "")
             + (f"; {own} resumed at the speed of {'its' if own == 1 else 'their'} own evaluations so far"
                if own else ""))
 

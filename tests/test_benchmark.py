@@ -429,6 +429,44 @@ def test_the_estimate_takes_the_suites_finished_runs_speed_on_this_cpu(tmp_path)
         "; 1 of them at the speed of the same task and method's finished runs on this CPU")
     assert harness_module.measured_note([run for run in runs if run["env_id"] == "Walker2d-v4"]) == ""
 
+def test_the_estimate_takes_other_suites_finished_runs_of_the_same_command_bar_seed_and_temperature(tmp_path):
+    """medium-alpha's methods had no finished run of their own, so its plan took the table's figure, half what
+    medium's runs of the same commands (alpha tuned) made: a finished run in a folder beside the suite's, on this
+    CPU model, whose command differs only in the seed, names, folder and temperature, gives its speed."""
+    cpu = report.cpu_name()
+
+    def plan(suite, method, *more):
+        return harness_module.plan(harness_module.parse(
+            ["--suite", suite, "--methods", method, "--envs", "Walker2d-v4", "--seeds", "1",
+             "--results-dir", str(tmp_path / suite), *more]))
+
+    def finished(suite, method, seed, sps, on=cpu, *more):
+        run = dict(plan(suite, method, "--seeds", str(seed), *more)[0])
+        folder = tmp_path / suite / "Walker2d-v4" / method / f"seed{seed}"
+        folder.mkdir(parents=True)
+        (folder / "run.json").write_text(json.dumps({"command": run["command"] + ["--resume"]}))
+        (folder / "run_summary.json").write_text(json.dumps({"sps": sps, "cpu": on}))
+
+    finished("medium", "sac", 1, 60.0)
+    finished("medium", "sac", 2, 70.0)
+    finished("medium", "sac", 3, 1.0, "another CPU")  # not this machine's
+    finished("short", "sac", 1, 500.0)  # 50k steps, not 300k: another command
+    finished("medium", "sac-ofe", 1, 20.0)
+    runs = plan("medium-alpha", "sac-alpha0.2")
+    assert runs[0]["cost_s"] == pytest.approx(300_000 / 65.0) and runs[0]["speed_from"] == "alike"
+    assert harness_module.measured_note(runs) == ("; 1 at the speed of other suites' finished runs of the same "
+                                                  "command bar the seed and temperature on this CPU")
+    ofe = plan("medium-alpha", "sac-ofe-alpha0.2")[0]
+    assert ofe["cost_s"] == pytest.approx(300_000 / 20.0)
+    # another depth is another command: the table's figure
+    deeper = plan("medium-alpha", "sac-ofe-alpha0.2", "--", "--ofe-layers", "8")[0]
+    assert deeper["speed_from"] == "table"
+    # the suite's own finished runs of the task and method come first
+    finished("medium-alpha", "sac-alpha0.2", 2, 30.0)
+    own = plan("medium-alpha", "sac-alpha0.2")[0]
+    assert own["cost_s"] == pytest.approx(300_000 / 30.0) and own["speed_from"] == "finished"
+
+
 def test_dry_run_prints_every_command_quoted_with_its_interpreter_and_the_cost(tmp_path, capfd):
     proc = run_py(capfd, "--suite", "paper", "--dry-run", "--results-dir", tmp_path)
     assert "200 runs" in proc.stdout and "CPU-hours" in proc.stdout and "GiB with --keep-checkpoints" in proc.stdout
