@@ -75,37 +75,44 @@ def fail(message: str):
     raise SystemExit(f"run.py: error: {message}")
 
 
+def median_speeds(paths, key_of, cpu: str) -> dict:
+    """{key_of(path): the median SPS of the run_summary.json files at those paths with that key that ran on this CPU
+    model}: a summary, or what key_of reads beside it, that cannot be read is no measurement."""
+    speeds = {}
+    for path in paths:
+        try:
+            summary = report.read_json(path)
+            sps, same_cpu, key = float(summary["sps"]), summary["cpu"] == cpu, key_of(path)
+        except (OSError, ValueError, KeyError, TypeError, IndexError):
+            continue  # the table's figure, or another run's, stands
+        if same_cpu and sps > 0:
+            speeds.setdefault(key, []).append(sps)
+    return {key: statistics.median(values) for key, values in speeds.items()}
+
+
 def measured_sps(results_dir: str, cpu: str) -> dict:
     """{(task, method): the median SPS of its finished runs in the suite's folder that ran on this CPU model}, from
     the run_summary.json each stored run has: a CPU model name can cover machines of several speeds (this
     project's AMD EPYC ran twice as fast on some days), the runs beside are this machine's own."""
-    speeds = {}
-    for path in glob.glob(os.path.join(results_dir, "*", "*", "seed*", "run_summary.json")):
-        try:
-            summary = report.read_json(path)
-            sps, same_cpu = float(summary["sps"]), summary["cpu"] == cpu
-        except (OSError, ValueError, KeyError, TypeError):
-            continue  # a summary that cannot be read is no measurement; the table's figure stands
-        if same_cpu and sps > 0:
-            env_id, method = os.path.relpath(path, results_dir).split(os.sep)[:2]
-            speeds.setdefault((env_id, method), []).append(sps)
-    return {key: statistics.median(values) for key, values in speeds.items()}
+    return median_speeds(glob.glob(os.path.join(results_dir, "*", "*", "seed*", "run_summary.json")),
+                         lambda path: tuple(os.path.relpath(path, results_dir).split(os.sep)[:2]), cpu)
 
 
-# Flags that leave a run's cost as it is (each with the number of words it takes after it): the seed, the names
-# and folder it writes, how it starts, and the temperature, fixed or tuned (one scalar's step; on the AMD EPYC
-# medium-alpha's Walker2d-v4 SAC with alpha 0.2 made 65.5 SPS, medium's tuned SAC 64.5 and 64.9 beside the same load)
-COST_NEUTRAL = {"--seed": 1, "--exp-name": 1, "--output-dir": 1, "--overwrite": 0, "--resume": 0, "--alpha": 1,
-                "--autotune": 0, "--no-autotune": 0}
+# Flags that leave the run a command makes as it is, wherever the repository lies (each with the number of words it
+# takes after it): the folder it writes, its experiment's name, and how it starts
+RUN_NEUTRAL = {"--output-dir": 1, "--exp-name": 1, "--resume": 0, "--overwrite": 0}
+# and those that leave its cost as it is: the seed, and the temperature, fixed or tuned (one scalar's step; on the
+# AMD EPYC medium-alpha's Walker2d-v4 SAC with alpha 0.2 made 65.5 SPS, medium's tuned SAC 64.5 and 64.9 beside the
+# same load)
+COST_NEUTRAL = RUN_NEUTRAL | {"--seed": 1, "--alpha": 1, "--autotune": 0, "--no-autotune": 0}
 
 
-def cost_key(command) -> tuple:
-    """What a run's speed depends on, from its command line (interpreter, script, flags): the script's name and
-    every word but COST_NEUTRAL's flags and their values, in order (the harness writes a method's flags in one
-    order)."""
+def command_key(command, neutral: dict = RUN_NEUTRAL) -> tuple:
+    """A command line (interpreter, script, flags) as the script's name and every word but the neutral flags and
+    their values, in order (the harness writes a method's flags in one order)."""
     kept, words, i = [os.path.basename(command[1])], list(command[2:]), 0
     while i < len(words):
-        skip = COST_NEUTRAL.get(words[i])
+        skip = neutral.get(words[i])
         if skip is None:
             kept.append(words[i])
         i += 1 + (skip or 0)
@@ -113,19 +120,14 @@ def cost_key(command) -> tuple:
 
 
 def alike_sps(results_dir: str, cpu: str) -> dict:
-    """{cost_key: the median SPS of the finished runs with that key on this CPU model}, over every suite's folder
-    beside the suite's own (benchmark/results/*): a method with another temperature, or a suite with the same runs
-    under another name, has no finished run of its own, and the CPU table's figure can be off twice over."""
-    speeds = {}
-    for path in glob.glob(os.path.join(os.path.dirname(results_dir), "*", "*", "*", "seed*", "run_summary.json")):
-        try:
-            summary, run = report.read_json(path), report.read_json(os.path.join(os.path.dirname(path), "run.json"))
-            sps, same_cpu, key = float(summary["sps"]), summary["cpu"] == cpu, cost_key(run["command"])
-        except (OSError, ValueError, KeyError, TypeError, IndexError):
-            continue  # no run.json, or one that cannot be read: no command to match
-        if same_cpu and sps > 0:
-            speeds.setdefault(key, []).append(sps)
-    return {key: statistics.median(values) for key, values in speeds.items()}
+    """{command_key with COST_NEUTRAL: the median SPS of the finished runs with that key on this CPU model}, over
+    every suite's folder beside the suite's own (benchmark/results/*), each run's command from its run.json: a method
+    with another temperature, or a suite with the same runs under another name, has no finished run of its own, and
+    the CPU table's figure can be off twice over."""
+    def key_of(path):
+        return command_key(report.read_json(os.path.join(os.path.dirname(path), "run.json"))["command"], COST_NEUTRAL)
+    return median_speeds(glob.glob(os.path.join(os.path.dirname(results_dir), "*", "*", "*", "seed*",
+                                                "run_summary.json")), key_of, cpu)
 
 
 def own_sps(run_dir: str, random_steps: int):
@@ -212,7 +214,7 @@ def plan(args: Args) -> list:
                            "--threads", "1", *flags, "--output-dir", run_dir]
                 sps, speed_from = measured.get((env_id, key)), "finished"
                 if sps is None:
-                    sps, speed_from = alike.get(cost_key(command)), "alike"
+                    sps, speed_from = alike.get(command_key(command, COST_NEUTRAL)), "alike"
                 if sps is None:
                     sps, speed_from = suites.estimated_sps(method, cpu), "table"
                 runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
@@ -310,14 +312,7 @@ def env_dims(env_id: str, flags: list):
 def same_run(command: list, other: list) -> bool:
     """Whether two command lines make the same run wherever the repository lies: the interpreter, the script's
     folder, the run directory, the experiment's name and --resume/--overwrite aside."""
-    def key(cmd):
-        cmd = [os.path.basename(cmd[1]), *cmd[2:]]
-        for flag in ("--output-dir", "--exp-name"):
-            if flag in cmd:
-                at = cmd.index(flag)
-                del cmd[at: at + 2]
-        return [c for c in cmd if c not in ("--resume", "--overwrite")]
-    return key(command) == key(other)
+    return command_key(command) == command_key(other)
 
 
 def running_elsewhere(run_dir: str) -> bool:
