@@ -74,15 +74,21 @@ def main(args: Args) -> int:
             if "run_summary.json" not in files:
                 write_run_summary(root, steps)
             finished.append(root)
-    print(f"{len(finished)} finished runs" + "".join(f"\n  {r}" for r in finished))
-    print(f"{len(unfinished)} unfinished runs, left out" + "".join(f"\n  {r}" for r in unfinished))
-    if args.git_add and finished:
+    if args.git_add and finished:  # staged before the list is printed: a list piped into `head` stages them all
         paths = [os.path.join(r, name) for r in finished for name in STORED]
         code = subprocess.run(["git", "add", "--", *paths]).returncode
         if code:
             raise SystemExit(f"store.py: error: git add exited {code}")
+    print(f"{len(finished)} finished runs" + "".join(f"\n  {r}" for r in finished))
+    print(f"{len(unfinished)} unfinished runs, left out" + "".join(f"\n  {r}" for r in unfinished))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(report.cli(Args, config=())))  # tyro's own flag pairs, as before
+    try:
+        code = main(report.cli(Args, config=()))  # tyro's own flag pairs, as before
+        sys.stdout.flush()  # a closed pipe shows here, not in the exit's own flush past any handler
+    except BrokenPipeError:  # the list piped into `head`: what it printed is what was asked for, as run.py's plan
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more
+        code = 1
+    sys.exit(code)

@@ -149,3 +149,28 @@ def test_a_resumed_runs_scalars_are_read_without_tensorboards_restart_warning(tm
     assert logger.filters == filters
     # TensorBoard's other warnings still show
     assert update_stats.not_the_purge_warning(logging.makeLogRecord({"msg": "File %s shrank", "args": ("x",)}))
+
+
+@pytest.mark.slow  # a fresh interpreter and a git repository (~3 s)
+def test_a_list_piped_into_head_stages_every_finished_run_and_ends_without_a_traceback(tmp_path):
+    import report
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    seeds = range(1, 121)  # a list longer than Python's 8 KiB buffer: its print meets the closed pipe, as a long one
+    runs = [tmp_path / "Ant-v4" / "sac" / f"seed{seed}" for seed in seeds]
+    for run_dir in runs:
+        run_dir.mkdir(parents=True)
+        (run_dir / "evaluations.csv").write_text(",".join(report.COLUMNS) + "\n200,1.5,0,10,,50,4.0\n")
+        (run_dir / "run.json").write_text(json.dumps({"steps": 200}))
+        (run_dir / "config.json").write_text("{}")
+        (run_dir / "run_summary.json").write_text(json.dumps({"seconds": 4.0, "steps": 200}))
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "benchmark", "store.py"), str(tmp_path), "--git-add"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONWARNINGS="ignore"))
+    proc.stdout.close()  # as `| head -1` does once it has its line; here before the first, so that the pipe is closed
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 1, err[-2000:]
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err[-2000:]
+    staged = subprocess.run(["git", "diff", "--cached", "--name-only"], cwd=tmp_path, capture_output=True, text=True,
+                            check=True).stdout.split()
+    assert sorted(staged) == sorted(f"Ant-v4/sac/seed{s}/{name}" for s in seeds for name in STORED)
