@@ -595,6 +595,13 @@ def save(fig, path: str):
     pyplot().close(fig)
 
 
+def exit_on_a_closed_pipe():
+    """A listing piped into `head`: what it printed is what was asked for; exit 1 without the traceback the
+    interpreter's own last flush would print."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    sys.exit(1)
+
+
 def atomic_text(path: str, text: str):
     with open(path + ".tmp", "w") as f:
         f.write(text)

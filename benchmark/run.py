@@ -662,6 +662,5 @@ if __name__ == "__main__":
         print(f"run.py: {said}; the finished runs and each stopped run's last checkpoint are kept: the same command "
               "goes on from them", file=sys.stderr)
         sys.exit(128 + signum)  # the shell's status for the signal
-    except BrokenPipeError:  # the plan piped into `head`: what it printed is what was asked for
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more
-        sys.exit(1)
+    except BrokenPipeError:  # the plan piped into `head`
+        report.exit_on_a_closed_pipe()

@@ -88,7 +88,6 @@ if __name__ == "__main__":
     try:
         code = main(report.cli(Args, config=()))  # tyro's own flag pairs, as before
         sys.stdout.flush()  # a closed pipe shows here, not in the exit's own flush past any handler
-    except BrokenPipeError:  # the list piped into `head`: what it printed is what was asked for, as run.py's plan
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so that the exit's flush fails no more
-        code = 1
+    except BrokenPipeError:  # the list piped into `head`
+        report.exit_on_a_closed_pipe()
     sys.exit(code)
