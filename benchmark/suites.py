@@ -109,9 +109,9 @@ SUITES = {
     "smoke": Suite("every script and a few flags on Hopper-v4, tiny budgets: a minute or two",
                    ("Hopper-v4",), ("sac-ofe", "sac", "sac-no-bn", "td3-ofe", "ppo-ofe", "ml-sac-third"), 2, 400,
                    window=200, script_flags=SMOKE_FLAGS, checkpoint_frequency=250),
-    # the time is the plan's (--dry-run), from EST_SPS: 2.4 CPU-hours on the Xeon, 5.9 on the AMD EPYC
+    # the time is the plan's (--dry-run), from EST_SPS: 2.4 CPU-hours on the Xeon, 3.2 on the AMD EPYC
     "quick": Suite("SAC (OFE) against SAC on HalfCheetah-v4 and Hopper-v4, 30k steps: 1.2 h on 2 workers of the Intel "
-                   "Xeon, 3.0 h of the AMD EPYC (--dry-run: this machine's)",
+                   "Xeon, 1.6 h of the AMD EPYC (--dry-run: this machine's)",
                    ("HalfCheetah-v4", "Hopper-v4"), ("sac-ofe", "sac"), 3, 30_000, window=10_000,
                    flags=("--learning-starts", "5000", "--ofe-pretrain-steps", "5000", "--eval-frequency", "2500"),
                    checkpoint_frequency=10_000),
@@ -188,14 +188,16 @@ SUITES = {
 # /proc/cpuinfo model name): (with an OFENet, without), rounded. The Intel Xeon: SAC from the `short` suite's 14
 # finished runs (50k steps over their mean seconds: 27 SPS with an OFENet, 92 without; a run took 20% less to 48%
 # more than the mean, with the load beside it; docs/results-short.md), PPO from `ppo-arms` (120-260 and 620-1420
-# SPS), the others from docs/learning-checks.md. The AMD EPYC (2026-12-16, its stored runs' run_summary.json): PPO
-# (OFE) 106-110 SPS at 150k (its default; 165-175 with 24 or 60 units), PPO 241-559, SAC (OFE) 10.6 (HalfCheetah-v4);
-# where it ran no such run, the Xeon's figure times 0.4 (SAC (OFE)'s 10.6 / 27).
+# SPS), the others from docs/learning-checks.md. The AMD EPYC: the median over its stored runs' run_summary.json
+# (2026-12-16 to 24; the name covers machines of different speeds, so each spans several-fold): SAC (OFE) 21 (22 runs,
+# 7.8-43.2), SAC 61 (22 runs, 13.1-100.7), PPO (OFE) 145 (74 runs, 48.8-271.0), PPO 300 (15 runs, 218.5-559.1); where
+# it ran no such run, the Xeon's figure times SAC's ratio (21 / 27 with an OFENet, 61 / 90 without). It said 11 and 36
+# for SAC (OFE) and SAC until 2026-12-24, from one slow day's HalfCheetah run: plans twice too long.
 EST_SPS = {
     "Intel(R) Xeon(R) Processor": ({"sac_ofe.py": 27, "td3_ofe.py": 27, "ppo_ofe.py": 200, "ml_sac.py": 60},
                                    {"sac_ofe.py": 90, "td3_ofe.py": 70, "ppo_ofe.py": 1000}),
-    "AMD EPYC": ({"sac_ofe.py": 11, "td3_ofe.py": 11, "ppo_ofe.py": 110, "ml_sac.py": 24},
-                 {"sac_ofe.py": 36, "td3_ofe.py": 28, "ppo_ofe.py": 450}),
+    "AMD EPYC": ({"sac_ofe.py": 21, "td3_ofe.py": 21, "ppo_ofe.py": 145, "ml_sac.py": 47},
+                 {"sac_ofe.py": 61, "td3_ofe.py": 47, "ppo_ofe.py": 300}),
 }
 EST_CPU = "Intel(R) Xeon(R) Processor"  # whose figures stand in for a CPU the table does not know
 

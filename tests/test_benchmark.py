@@ -397,8 +397,8 @@ def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_
     note = harness_module.speed_note("Zen 9 Engineering Sample")
     assert suites.EST_CPU in note and "Zen 9 Engineering Sample" in note
     ppo, sac = suites.METHODS["ppo-ofe"], suites.METHODS["sac"]
-    assert suites.estimated_sps(ppo, "AMD EPYC") == 110 and suites.estimated_sps(ppo) == 200
-    assert suites.estimated_sps(sac, "AMD EPYC") == 36 and suites.estimated_sps(sac, "Zen 9 Engineering Sample") == 90
+    assert suites.estimated_sps(ppo, "AMD EPYC") == 145 and suites.estimated_sps(ppo) == 200
+    assert suites.estimated_sps(sac, "AMD EPYC") == 61 and suites.estimated_sps(sac, "Zen 9 Engineering Sample") == 90
     # the plan's costs are this machine's: 150k steps of PPO (OFE) at its CPU's speed (a folder of no runs)
     runs = harness_module.plan(harness_module.parse(["--suite", "ppo-arms", "--methods", "ppo-ofe", "--seeds", "1",
                                                      "--results-dir", str(tmp_path)]))
