@@ -598,7 +598,7 @@ def write_video(path: str, frames: list, fps: int):
 
 # ---------------- the run directory ----------------
 PROGRESS_S = 30.0  # the longest a run goes without a line of progress
-RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "model.pt")
+RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "checkpoint.json", "model.pt")
 CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
 # Arguments that may change when a run is resumed; every other one must match the checkpoint's.
 RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
@@ -1004,6 +1004,9 @@ class Run:
                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
         full = {"args": self.args, **state, "rng": rng, "step": step, "wall_time": time.time() - self.t_start}
         atomic_write(self.checkpoint_path, lambda f: torch.save(full, f))
+        # its step, small, for benchmark/run.py's plan of what is left (after the checkpoint: never ahead of it)
+        step_text = json.dumps({"step": step}).encode()
+        atomic_write(os.path.join(self.dir, "checkpoint.json"), lambda f: f.write(step_text))
         freq = self.args["checkpoint_frequency"]
         self.next_checkpoint = (step // freq + 1) * freq
 

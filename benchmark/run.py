@@ -408,10 +408,21 @@ def final_command(run: dict, state: str) -> list:
 def remove_checkpoint(run: dict):
     """A finished run's checkpoint serves only to go on training it; it holds up to 3 GiB (SAC on Humanoid)."""
     if status(run) == "finished":  # status() reads evaluations.csv, so the run stays finished without it
-        try:
-            os.remove(os.path.join(run["run_dir"], "checkpoint.pt"))
-        except FileNotFoundError:
-            pass
+        for name in ("checkpoint.pt", "checkpoint.json"):
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(os.path.join(run["run_dir"], name))
+
+
+def checkpoint_step(run_dir: str):
+    """The step a resumable run goes on from: its checkpoint's (checkpoint.json, which the scripts write beside
+    checkpoint.pt), else its last evaluation's (about there, up to a checkpoint interval past it); None for neither."""
+    try:
+        step = report.read_json(os.path.join(run_dir, "checkpoint.json"))["step"]
+        if isinstance(step, int) and not isinstance(step, bool) and step >= 0:
+            return step
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return report.last_step(run_dir)
 
 
 def disk_text(runs: list, states: dict, workers: int, keep: bool) -> str:
@@ -578,9 +589,9 @@ def main(args: Args) -> int:
     left = ("finished", "running") + (() if args.overwrite else ("damaged",))
     todo = [run for run in runs if states[run["key"]] not in left]
     damaged = [run for run in runs if states[run["key"]] == "damaged" and not args.overwrite]
-    for run in todo:  # a resumed run has only the steps past its checkpoint left (its last evaluation: about there)
+    for run in todo:  # a resumed run has only the steps past its checkpoint left
         if states[run["key"]] == "resumable":
-            done = min(report.last_step(run["run_dir"]) or 0, run["steps"])
+            done = min(checkpoint_step(run["run_dir"]) or 0, run["steps"])
             sps = own_sps(run["run_dir"], run["random_steps"])  # this run's own speed, where it has learnt a while
             if sps:
                 run["cost_s"], run["speed_from"] = (run["steps"] - done) / sps, "own"

@@ -114,6 +114,7 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     checkpoint = torch.load(second / "checkpoint.pt", weights_only=False)["step"]
     rows = read_csv(second / "evaluations.csv")
     assert 250 <= checkpoint < 400 and [r["global_step"] for r in rows] == ["200", "400"]
+    assert read_json(second / "checkpoint.json") == {"step": checkpoint}  # the plan's step, beside the checkpoint
 
     again = harness("--suite", "smoke", "--methods", "sac-ofe", "--total-timesteps", 700, "--workers", 1,
                     "--results-dir", results, *small)
@@ -126,6 +127,7 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     assert summary["seconds"] == round(float(read_csv(second / "evaluations.csv")[-1]["wall_time_s"]), 1)
     assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
+    assert not (second / "checkpoint.json").exists()
 
 
 @pytest.mark.slow
@@ -291,6 +293,14 @@ def test_a_resumable_run_counts_in_the_plan_for_the_steps_it_has_left(tmp_path, 
     out = run_py(capfd, *flags).stdout
     assert "# Hopper-v4/sac/seed1: resumable" in out
     assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole / 2, abs=0.051)
+    # the checkpoint's own step, where the scripts wrote it beside checkpoint.pt, comes before the last evaluation's
+    (run_dir / "checkpoint.json").write_text(json.dumps({"step": steps // 4}))
+    out = run_py(capfd, *flags).stdout
+    assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole * 3 / 4, abs=0.051)
+    for bad in ("{not json", '{"step": "half"}', "[]", '{"step": -5}'):  # else the last evaluation's, as before
+        (run_dir / "checkpoint.json").write_text(bad)
+        out = run_py(capfd, *flags).stdout
+        assert float(re.search(r"about ([0-9.]+) CPU-hours", out)[1]) == pytest.approx(whole / 2, abs=0.051), bad
 
 
 def test_a_resumed_run_that_has_learnt_a_while_counts_at_its_own_speed(tmp_path, capfd):

@@ -22,11 +22,13 @@ STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json")
 
 def test_git_keeps_the_small_files_of_a_run_and_nothing_else():
     run_dir = "benchmark/results/some-suite/Hopper-v4/ppo/seed1"
-    names = (*STORED, "model.pt", "checkpoint.pt", "events.out.tfevents.1.vm.2.0", "log.txt", "videos/step5.mp4")
+    names = (*STORED, "model.pt", "checkpoint.pt", "checkpoint.json", "events.out.tfevents.1.vm.2.0", "log.txt",
+             "videos/step5.mp4")
     proc = subprocess.run(["git", "check-ignore", "--no-index", "--stdin"], cwd=ROOT, capture_output=True, text=True,
                           input="\n".join(f"{run_dir}/{n}" for n in names) + "\n")
     ignored = {os.path.relpath(p, run_dir) for p in proc.stdout.split()}
-    assert ignored == {"model.pt", "checkpoint.pt", "events.out.tfevents.1.vm.2.0", "log.txt", "videos/step5.mp4"}
+    assert ignored == {"model.pt", "checkpoint.pt", "checkpoint.json", "events.out.tfevents.1.vm.2.0", "log.txt",
+                       "videos/step5.mp4"}
     # benchmark/sb3_check.py's finished runs: each marked by its summary.json
     sb3 = ["benchmark/results/sb3_check/runs/OFESAC__seed1/summary.json",
            "benchmark/results/sb3_check/runs/OFESAC__seed1/evaluations.csv"]
