@@ -202,7 +202,7 @@ def plan(args: Args) -> list:
             method = suites.METHODS[key]
             for seed in seeds:
                 run_dir = os.path.join(results_dir, env_id, key, f"seed{seed}")
-                flags = list(method.flags) + list(suites.ENV_FLAGS.get(env_id, ()))
+                flags = list(method.flags) + list(suites.ENV_FLAGS.get(env_id, ()) if method.task_flags else ())
                 depth = suites.OFE_DEPTH.get(env_id.split("-")[0])
                 if method.ofe_depth and depth:
                     flags += ["--ofe-layers", str(depth)]

@@ -15,6 +15,7 @@ class Method:
     algo: str = ""  # SAC, TD3 or PPO: OFE/raw ratios pair methods of one algorithm
     role: str = ""  # "ofe" or "raw" for the ratio; "" for neither
     ofe_depth: bool = True  # takes the paper's per-task OFENet depth (--ofe-layers)
+    task_flags: bool = True  # takes the paper's per-task observation (ENV_FLAGS: Ant's 111-d); False: Gymnasium's
 
 
 NO_TERMINATION = ("--env-kwargs", '{"terminate_when_unhealthy": false}')
@@ -58,6 +59,9 @@ METHODS = {
     "sac-no-bn": Method("SAC no-bn", "sac_ofe.py", ("--no-bn",), "SAC"),
     "sac-same-params": Method("SAC same-params", "sac_ofe.py", ("--same-params",), "SAC"),
     "sac-freeze-ofe": Method("SAC freeze-ofe", "sac_ofe.py", ("--freeze-ofe",), "SAC"),
+    # and its context (issue 57): the pair on Gymnasium's default observation, Ant-v4's 27-d without contact forces
+    "sac-obs27": Method("SAC 27-d obs", "sac_ofe.py", ("--no-ofe",), "SAC", ofe_depth=False, task_flags=False),
+    "sac-ofe-obs27": Method("SAC (OFE) 27-d obs", "sac_ofe.py", (), "SAC", task_flags=False),
     # Issue 39: the authors' release keeps SAC's temperature fixed (reward scale 5, alpha 0.2 in today's terms); ours
     # tunes it from 1.0. The same pair with the release's fixed temperature: does OFE / raw move towards its 0.88x?
     "sac-ofe-alpha0.2": Method("SAC (OFE) alpha 0.2", "sac_ofe.py", ("--no-autotune", "--alpha", "0.2"), "SAC", "ofe"),
@@ -178,6 +182,12 @@ SUITES = {
     "ablation": Suite("Figure 4: SAC (OFE) on Ant-v4 and its ablations, five seeds x 1M steps", ("Ant-v4",),
                       ("sac-ofe", "sac-no-aux", "sac-no-bn", "sac-same-params", "sac-freeze-ofe", "sac"), 5,
                       1_000_000),
+    # Issue 57: Figure 4 at `medium`'s budget and settings, and its context on Ant-v4's default 27-d observation.
+    # Full and original are `medium`'s Ant runs (the same commands): the plan takes them from its folder (borrow).
+    "medium-ablation": Suite("Figure 4 at 300k: SAC (OFE) on Ant-v4 (111-d), its four ablations and SAC, 3 seeds, "
+                             "and the pair on the 27-d observation", ("Ant-v4",),
+                             ("sac-ofe", "sac", "sac-same-params", "sac-freeze-ofe", "sac-no-bn", "sac-no-aux",
+                              "sac-obs27", "sac-ofe-obs27"), 3, 300_000, window=50_000, checkpoint_frequency=10_000),
     "dimensionality": Suite("Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah-v4, five seeds",
                             ("HalfCheetah-v4",), tuple(f"sac-ofe-u{u}" for u in (4, 8, 16, 32, 64, 128)), 5,
                             1_000_000),
