@@ -611,11 +611,15 @@ def atomic_text(path: str, text: str):
 
 
 def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
-           output_dir: str | None = None) -> dict:
+           output_dir: str | None = None, also: tuple = ()) -> dict:
     """Write report.md, report.csv, ratios.csv, ranges.csv, curves.csv, scores.csv, evaluations_long.csv,
     aggregates.csv, profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report
-    at its folder's top); returns what it found."""
+    at its folder's top), of the runs under results_dir and under each folder of `also` (another suite's runs that
+    this one borrows); returns what it found."""
     runs, problems = load_runs(results_dir)
+    for folder in also:
+        more, more_problems = load_runs(folder)
+        runs, problems = runs + more, problems + more_problems
     runs, repeated = one_run_per_seed(runs, results_dir)
     problems += [repeated] if repeated else []
     for p in problems:
@@ -669,11 +673,15 @@ class Args:
     """the report's title (empty: the folder's name)"""
     output_dir: str | None = None
     """where the report's files go (None: RESULTS_DIR/report, a folder of its own beside the runs)"""
+    also: tuple[str, ...] = ()
+    """more folders of runs reported with RESULTS_DIR's, e.g. another suite's task folder whose runs this suite
+    borrows (benchmark/results/medium/Ant-v4 beside medium-ablation)"""
 
 
 def main(args: Args) -> int:
-    if not os.path.isdir(args.results_dir):
-        raise SystemExit(f"report.py: error: no such folder: {args.results_dir}")
+    for folder in (args.results_dir, *args.also):
+        if not os.path.isdir(folder):
+            raise SystemExit(f"report.py: error: no such folder: {folder}")
     if args.window < 1:
         raise SystemExit("report.py: error: --window must be positive")
     output_dir = args.output_dir or os.path.join(args.results_dir, "report")
@@ -682,7 +690,7 @@ def main(args: Args) -> int:
         existing = os.path.dirname(existing)
     if not os.path.isdir(existing):
         raise SystemExit(f"report.py: error: --output-dir {output_dir}: {existing} is a file")
-    return 0 if report(args.results_dir, args.window, args.bars, args.title, output_dir)["runs"] else 1
+    return 0 if report(args.results_dir, args.window, args.bars, args.title, output_dir, args.also)["runs"] else 1
 
 
 if __name__ == "__main__":

@@ -99,12 +99,18 @@ def measured_sps(results_dir: str, cpu: str) -> dict:
 
 
 # Flags that leave the run a command makes as it is, wherever the repository lies (each with the number of words it
-# takes after it): the folder it writes, its experiment's name, and how it starts
-RUN_NEUTRAL = {"--output-dir": 1, "--exp-name": 1, "--resume": 0, "--overwrite": 0}
+# takes after it): the folder it writes, its experiment's name, and how it starts; and what changes its speed or its
+# logs but not what it learns (issue 60): torch's thread count (two of `medium`'s runs were resumed on two threads),
+# how often it logs losses and saves checkpoints, its Weights and Biases mirror and its films. --cuda, --compile and
+# --torch-deterministic stay in a run's identity: other kernels compute its numbers from the first update on.
+SPEED_ONLY = {"--threads": 1, "--log-frequency": 1, "--checkpoint-frequency": 1, "--track": 0,
+              "--wandb-project-name": 1, "--wandb-entity": 1, "--capture-video": 0}
+RUN_NEUTRAL = {"--output-dir": 1, "--exp-name": 1, "--resume": 0, "--overwrite": 0} | SPEED_ONLY
 # and those that leave its cost as it is: the seed, and the temperature, fixed or tuned (one scalar's step; on the
 # AMD EPYC medium-alpha's Walker2d-v4 SAC with alpha 0.2 made 65.5 SPS, medium's tuned SAC 64.5 and 64.9 beside the
-# same load)
-COST_NEUTRAL = RUN_NEUTRAL | {"--seed": 1, "--alpha": 1, "--autotune": 0, "--no-autotune": 0}
+# same load); a thread count is a run's cost, so it is kept in the cost's key
+COST_NEUTRAL = {k: v for k, v in RUN_NEUTRAL.items() if k != "--threads"} | {"--seed": 1, "--alpha": 1,
+                                                                            "--autotune": 0, "--no-autotune": 0}
 
 
 def command_key(command, neutral: dict = RUN_NEUTRAL) -> tuple:
@@ -311,8 +317,34 @@ def env_dims(env_id: str, flags: list):
 
 def same_run(command: list, other: list) -> bool:
     """Whether two command lines make the same run wherever the repository lies: the interpreter, the script's
-    folder, the run directory, the experiment's name and --resume/--overwrite aside."""
+    folder, the run directory, the experiment's name, --resume/--overwrite and the speed-only flags aside."""
     return command_key(command) == command_key(other)
+
+
+def flag_values(key: tuple) -> dict:
+    """{flag: its words} of a command_key, the last of a repeated flag (the scripts' parser keeps the last)."""
+    flags, flag = {}, None
+    for word in key[1:]:
+        if word.startswith("--"):
+            flag = word
+            flags[flag] = ()
+        elif flag is not None:
+            flags[flag] += (word,)
+    return flags
+
+
+def changed_text(made_by: list, command: list) -> str:
+    """Which flags tell a finished run's command from the suite's: 'made with --gamma 0.9, the suite gives --gamma
+    0.99', one clause a flag."""
+    made, wanted = command_key(made_by), command_key(command)
+    if made[0] != wanted[0]:
+        return f"made by {made[0]}, the suite gives {wanted[0]}"
+    a, b = flag_values(made), flag_values(wanted)
+    said = lambda flag, words: " ".join((flag, *words))
+    parts = [f"made with {said(f, a[f])}, the suite gives " + (said(f, b[f]) if f in b else "no " + f)
+             for f in a if a[f] != b.get(f)]
+    parts += [f"made without {f}, the suite gives {said(f, b[f])}" for f in b if f not in a]
+    return "; ".join(parts) or "the same flags in another order"
 
 
 def running_elsewhere(run_dir: str) -> bool:
@@ -356,9 +388,9 @@ def ended_steps(run_dir: str) -> tuple:
 
 def status(run: dict) -> str:
     """running (another process is training it: left alone), finished (its evaluations reached the target and it
-    ended: model.pt or run_summary.json), changed (it finished, for a command that the suite no longer gives: it
-    runs again), damaged (it ended, and its evaluations.csv stops short of the steps its model.pt says: left as it
-    is unless --overwrite), resumable (a checkpoint), or new."""
+    ended: model.pt or run_summary.json), changed (it finished, for a command that the suite no longer gives, in a
+    flag that matters: left as it is unless --overwrite), damaged (it ended, and its evaluations.csv stops short of
+    the steps its model.pt says: left as it is unless --overwrite), resumable (a checkpoint), or new."""
     if running_elsewhere(run["run_dir"]):
         return "running"
     # The last row comes before model.pt: a run killed between them has not finished. model.pt is not stored in
@@ -378,12 +410,38 @@ def status(run: dict) -> str:
     return "resumable" if os.path.exists(os.path.join(run["run_dir"], "checkpoint.pt")) else "new"
 
 
+# The states of finished runs that a plan leaves as they are unless --overwrite
+KEPT = ("damaged", "changed")
+
+
 def lost_text(run: dict, state: str) -> str:
     """What a new run's start throws away: the evaluations of an earlier try whose checkpoint is gone (a machine that
     was replaced keeps only the small files a checkout recovers)."""
     last = report.last_step(run["run_dir"]) if state == "new" else None
     return f" (its evaluations reach step {last:,}, but no checkpoint is left: it starts again from step 0)" if last \
         else ""
+
+
+def borrowed_run(run: dict, results_dir: str, borrow: tuple):
+    """The folder of a finished run of the same command in a suite this one borrows from (a sibling folder of
+    results_dir), or None: the same task and seed, under whatever method name."""
+    for suite in borrow:
+        pattern = os.path.join(os.path.dirname(results_dir), suite, run["env_id"], "*", f"seed{run['seed']}")
+        for found in sorted(glob.glob(pattern)):
+            if status(run | {"run_dir": found}) == "finished":
+                return found
+    return None
+
+
+def changed_note(run: dict, state: str) -> str:
+    """For a changed run: '; ' and the flags its command differs in (from its run.json)."""
+    if state != "changed":
+        return ""
+    try:
+        return "; " + changed_text(report.read_json(os.path.join(run["run_dir"], "run.json"))["command"],
+                                   run["command"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
 
 
 def damaged_text(run: dict) -> str:
@@ -534,7 +592,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         results = launch.run_ray(todo, args.ray_address, progress)
     else:
         # a second harness on the same suite may have finished a run, or be training it, by the time its turn comes
-        left = ("finished", "running") + (() if args.overwrite else ("damaged",))
+        left = ("finished", "running") + (() if args.overwrite else KEPT)
         results = launch.run_local(todo, workers, progress, lambda run: status(run) not in left)
 
     failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail) in results.items() if code != 0}
@@ -585,10 +643,17 @@ def main(args: Args) -> int:
         except OSError as e:
             fail(f"cannot create --results-dir {results_dir}: {e.strerror}")
     states = {run["key"]: status(run) for run in runs}
-    # a damaged run is replaced only when asked: its model.pt may be all that is left of a long run
-    left = ("finished", "running") + (() if args.overwrite else ("damaged",))
+    borrow = suites.SUITES[args.suite].borrow
+    for run in runs:  # a run that another suite has finished with the same command is not made twice
+        if states[run["key"]] == "new" and borrow:
+            run["borrowed"] = borrowed_run(run, results_dir, borrow)
+            states[run["key"]] = "borrowed" if run["borrowed"] else "new"
+    borrowed = [run for run in runs if states[run["key"]] == "borrowed"]
+    # a finished run is replaced only when asked, damaged or made by another command: it may be days of CPU
+    left = ("finished", "borrowed", "running") + (() if args.overwrite else KEPT)
     todo = [run for run in runs if states[run["key"]] not in left]
     damaged = [run for run in runs if states[run["key"]] == "damaged" and not args.overwrite]
+    changed = [run for run in runs if states[run["key"]] == "changed" and not args.overwrite]
     for run in todo:  # a resumed run has only the steps past its checkpoint left
         if states[run["key"]] == "resumable":
             done = min(checkpoint_step(run["run_dir"]) or 0, run["steps"])
@@ -606,9 +671,12 @@ def main(args: Args) -> int:
               flush=True)
     wall = eta_s([], [], list(map(estimate, todo)), workers, 0.0) / 3600  # a run is not split over workers
     print(f"suite {args.suite}: {plural(len(runs), 'run')}, "
-          f"{len(runs) - len(todo) - elsewhere - len(damaged)} finished already, "
+          f"{len(runs) - len(todo) - elsewhere - len(damaged) - len(changed)} finished already"
+          + (f" ({len(borrowed)} of them in {', '.join(borrow)}, the same commands)" if borrowed else "") + ", "
           + (f"{elsewhere} running in another process (left to it), " if elsewhere else "")
           + (f"{len(damaged)} damaged (left as they are; --overwrite runs them again), " if damaged else "")
+          + (f"{len(changed)} changed (finished by another command: left as they are; --overwrite runs them again), "
+             if changed else "")
           + f"{len(todo)} to run "
           f"(about {hours:.1f} CPU-hours, {wall:.1f} h on {plural(workers, 'worker')}"
           f"{speed_note(report.cpu_name())}{measured_note(todo)}); "
@@ -618,12 +686,14 @@ def main(args: Args) -> int:
         for run in runs:
             state = states[run["key"]]
             # the state on a comment line of its own: the command's line pastes into a shell whole
-            print(f"# {run['key']}: {state}{lost_text(run, state)}")
+            said = f"finished in {os.path.relpath(run['borrowed'], os.path.dirname(results_dir))}" \
+                if state == "borrowed" else state
+            print(f"# {run['key']}: {said}{lost_text(run, state)}{changed_note(run, state)}")
             print(shlex.join(final_command(run, state) if run["key"] in to_run else run["command"]))
         return 0
     failures = launch_and_summarize(args, runs, todo, states, workers) if todo else {}
     report.report(results_dir, suites.SUITES[args.suite].window, bars=args.suite in ("ablation", "dimensionality"),
-                  title=f"Suite {args.suite}")
+                  title=f"Suite {args.suite}", also=tuple(run["borrowed"] for run in borrowed))
     if failures:
         print(f"\n{len(failures)} of {len(todo)} runs failed:", file=sys.stderr)
         for key, failure in failures.items():
@@ -633,6 +703,11 @@ def main(args: Args) -> int:
     if damaged:
         print(f"\n{plural(len(damaged), 'damaged run')} left as they are: " + "; ".join(map(damaged_text, damaged))
               + ". Restore their evaluations.csv, or pass --overwrite to run them again from nothing", file=sys.stderr)
+    if changed:
+        print(f"\n{plural(len(changed), 'changed run')} left as they are: "
+              + "; ".join(f"{run['key']} ({changed_note(run, 'changed')[2:]})" for run in changed)
+              + ". Pass --overwrite to run them again with the suite's command", file=sys.stderr)
+    if damaged or changed:
         return 1
     return 0
 

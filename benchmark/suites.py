@@ -107,6 +107,7 @@ class Suite:
     flags: tuple = ()  # for every run
     script_flags: dict = field(default_factory=dict)  # per script
     checkpoint_frequency: int = 50_000
+    borrow: tuple = ()  # suites whose finished runs of the same command stand for this suite's (not run again)
 
 
 SUITES = {
@@ -187,7 +188,8 @@ SUITES = {
     "medium-ablation": Suite("Figure 4 at 300k: SAC (OFE) on Ant-v4 (111-d), its four ablations and SAC, 3 seeds, "
                              "and the pair on the 27-d observation", ("Ant-v4",),
                              ("sac-ofe", "sac", "sac-same-params", "sac-freeze-ofe", "sac-no-bn", "sac-no-aux",
-                              "sac-obs27", "sac-ofe-obs27"), 3, 300_000, window=50_000, checkpoint_frequency=10_000),
+                              "sac-obs27", "sac-ofe-obs27"), 3, 300_000, window=50_000, checkpoint_frequency=10_000,
+                             borrow=("medium",)),
     "dimensionality": Suite("Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah-v4, five seeds",
                             ("HalfCheetah-v4",), tuple(f"sac-ofe-u{u}" for u in (4, 8, 16, 32, 64, 128)), 5,
                             1_000_000),

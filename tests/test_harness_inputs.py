@@ -141,7 +141,7 @@ def test_a_run_whose_command_changed_stays_changed_when_its_turn_never_comes(tmp
 
     monkeypatch.setattr(ray, "init", no_cluster)
     with pytest.raises(SystemExit, match="no Ray cluster to connect to"):
-        harness_module.main(harness_module.parse(flags + ["--launcher", "ray", "--ray-address", "auto"]))
+        harness_module.main(harness_module.parse(flags + ["--launcher", "ray", "--ray-address", "auto", "--overwrite"]))
     assert json.loads((old / "run.json").read_text()) == made_by
     assert harness_module.status(run) == "changed"  # still to run again, not taken as the new command's
 

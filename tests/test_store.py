@@ -70,12 +70,15 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path, s
     curve = pd.read_csv(run_dir / "evaluations.csv")  # the score: the mean step score past step 400 - 200
     assert stats[0]["score"] == curve["return_mean"].iloc[1:].mean() and stats[0]["last_step"] == 400
 
-    # a suite whose command for the run has changed runs it again
+    # a suite whose command for the run has changed keeps it, names the flag, and runs it again only if asked
     meta = read_json(clone / "Hopper-v4" / "ppo-ofe" / "seed1" / "run.json")
     meta["command"] = [*meta["command"], "--gamma", "0.9"]
     (clone / "Hopper-v4" / "ppo-ofe" / "seed1" / "run.json").write_text(json.dumps(meta))
     plan = harness(*flags, "--results-dir", clone, "--dry-run")
-    assert "0 finished already, 1 to run" in plan.stdout and "# Hopper-v4/ppo-ofe/seed1: changed" in plan.stdout
+    assert "0 finished already, 1 changed" in plan.stdout and ", 0 to run" in plan.stdout
+    assert "# Hopper-v4/ppo-ofe/seed1: changed; made with --gamma 0.9" in plan.stdout
+    plan = harness(*flags, "--results-dir", clone, "--dry-run", "--overwrite")
+    assert "0 finished already, 1 to run" in plan.stdout
 
 
 def test_the_same_run_wherever_the_repository_lies():
