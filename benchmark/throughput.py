@@ -32,6 +32,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import report  # noqa: E402  (its atomic writes)
+import suites  # noqa: E402  (the paper's OFENet depth per task)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -56,8 +57,9 @@ class Args:
     threads_table: bool = False
     """time sac_ofe.py with 1 and 2 torch threads (OpenMP's default wait, and a passive one), alone and beside the
     --beside runs: the busy machine a user's run meets (each run's own --threads is left out of it)"""
-    beside: tuple[int, ...] = (0, 1)
-    """for --threads-table: how many one-thread trainings run beside the timed one"""
+    beside: tuple[int, ...] | None = None
+    """how many one-thread trainings run beside the timed one: each config is timed once per count (None: 0 and 1
+    for --threads-table, 0 for the main table)"""
     cleanrl_dir: str | None = None
     """a CleanRL checkout: time its cleanrl/sac_continuous_action.py on the same task, side by side"""
     cuda: bool = False
@@ -145,10 +147,8 @@ def load_beside(runs: int, tmp: str):
 def threads_configs(args: Args) -> list:
     configs = []
     for beside in args.beside:
-        # "no load started": alone only where nothing else runs (the printed load average says)
-        where = "no load started" if beside == 0 else f"beside {beside} run{'s' if beside > 1 else ''}"
         for threads, wait in ((1, None), (2, None), (2, "PASSIVE")):
-            name = f"{threads} thread{'s' if threads > 1 else ''}{', passive wait' if wait else ''}, {where}"
+            name = f"{threads} thread{'s' if threads > 1 else ''}{', passive wait' if wait else ''}, {where(beside)}"
             configs.append({"name": name, "script": "sac_ofe.py", "env_id": args.env_id, "steps": args.steps,
                             "flags": [], "threads": threads, "beside": beside,
                             "env": {"OMP_WAIT_POLICY": wait} if wait else {}})
@@ -175,16 +175,28 @@ def measure_cleanrl(cfg: dict, args: Args) -> tuple:
         return (at[j] - at[i]) / (at[j] / sps[j] - at[i] / sps[i]), peak
 
 
+def where(beside: int) -> str:
+    # "no load started": alone only where nothing else runs (the printed load average says)
+    return "no load started" if beside == 0 else f"beside {beside} run{'s' if beside > 1 else ''}"
+
+
 def main_configs(args: Args) -> list:
     configs = []
-    for script in args.scripts:
-        modes = [("model net 1/3", ["--ml-size", "third"])] if script == "ml_sac.py" else \
-            [("OFE", []), ("raw", ["--no-ofe"])]
-        for mode, flags in modes:
-            for compiled in ([False, True] if args.compile else [False]):
-                name = f"{script} {mode}{' compiled' if compiled else ''}"
-                configs.append({"name": name, "script": script, "env_id": args.env_id, "steps": args.steps,
-                                "flags": flags + (["--compile"] if compiled else [])})
+    # the OFENet a suite runs on the task: the paper's depth (8 layers on HalfCheetah and Humanoid, 6 elsewhere)
+    depth = suites.OFE_DEPTH.get(args.env_id.split("-")[0])
+    ofe = ["--ofe-layers", str(depth)] if depth else []
+    # the task's observation as the suites give it (Ant's 111-d)
+    task = list(suites.ENV_FLAGS.get(args.env_id, ()))
+    for beside in args.beside:
+        for script in args.scripts:
+            modes = [("model net 1/3", ["--ml-size", "third"])] if script == "ml_sac.py" else \
+                [("OFE", ofe), ("raw", ["--no-ofe"])]
+            for mode, flags in modes:
+                for compiled in ([False, True] if args.compile else [False]):
+                    name = f"{script} {mode}{' compiled' if compiled else ''}" + \
+                        (f", {where(beside)}" if len(args.beside) > 1 or beside else "")
+                    configs.append({"name": name, "script": script, "env_id": args.env_id, "steps": args.steps,
+                                    "flags": task + flags + (["--compile"] if compiled else []), "beside": beside})
     if args.cleanrl_dir:
         configs.append({"name": "CleanRL sac_continuous_action.py", "script": "cleanrl", "env_id": args.env_id,
                         "steps": args.steps, "flags": []})
@@ -227,6 +239,8 @@ def main(args: Args) -> int:
         args.scaling = False
     if args.threads < 1:  # each run's OMP_NUM_THREADS and --threads: a count, not a default
         raise SystemExit(f"throughput.py: error: --threads must be positive, not {args.threads}")
+    if args.beside is None:
+        args.beside = (0, 1) if args.threads_table else (0,)
     if any(b < 0 for b in args.beside):
         raise SystemExit(f"throughput.py: error: --beside counts runs: not {min(args.beside)}")
     # The off-policy scripts' random phase is --steps long, and their pre-training draws minibatches of 256 (--quick:

@@ -670,6 +670,25 @@ def test_throughput_quick_mode_times_every_script(tmp_path):
     assert "| sac_ofe.py OFE |" in (tmp_path / "throughput.md").read_text()
 
 
+def test_throughputs_main_table_times_the_ofenet_and_observation_a_suite_runs_on_the_task():
+    """Humanoid's timing (issue 58) is of the paper's 8-layer OFENet, Ant's of the 111-d observation, each alone and
+    beside --beside runs; Hopper's main table keeps its names (6 layers: the script's default)."""
+    import throughput
+
+    names = lambda configs: [(c["name"], c["flags"], c["beside"]) for c in configs]
+    humanoid = throughput.Args(env_id="Humanoid-v4", scripts=("sac_ofe.py",), compile=False, beside=(0, 1))
+    assert names(throughput.main_configs(humanoid)) == [
+        ("sac_ofe.py OFE, no load started", ["--ofe-layers", "8"], 0),
+        ("sac_ofe.py raw, no load started", ["--no-ofe"], 0),
+        ("sac_ofe.py OFE, beside 1 run", ["--ofe-layers", "8"], 1), ("sac_ofe.py raw, beside 1 run", ["--no-ofe"], 1)]
+    ant = throughput.Args(env_id="Ant-v4", scripts=("sac_ofe.py",), compile=False, beside=(0,))
+    assert names(throughput.main_configs(ant))[0] == (
+        "sac_ofe.py OFE", ["--env-kwargs", '{"use_contact_forces": true}', "--ofe-layers", "6"], 0)
+    hopper = throughput.Args(scripts=("sac_ofe.py",), beside=(0,))
+    assert [c["name"] for c in throughput.main_configs(hopper)] == [
+        "sac_ofe.py OFE", "sac_ofe.py OFE compiled", "sac_ofe.py raw", "sac_ofe.py raw compiled"]
+
+
 # CleanRL's sac_continuous_action.py as throughput.py reads it: "SPS: int(global_step / elapsed)" every 100 steps
 # once learning has started; this one takes 1 ms a random step and 20 ms a learning step (50 SPS while learning)
 FAKE_CLEANRL = """
