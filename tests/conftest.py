@@ -100,6 +100,17 @@ def ignores(pid, signum):
     return bool(int(mask, 16) >> (signum - 1) & 1)
 
 
+def limit(seconds: float) -> float:
+    """A subprocess's wall-clock limit: long enough that only a hang reaches it. The figures are for an idle 2-core
+    machine, several times what a run takes there; a starved one (a test run niced beside two full loads failed 3
+    tests at 300 s, issue 60) scales them by its load per core (the 1-minute load average over the cores this
+    process may use, at least 1) and by OFENET_TEST_TIMEOUT_SCALE (default 1; e.g. 5 beside long trainings at a
+    lower priority): slower, not red."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    load = max(1.0, os.getloadavg()[0] / max(cores, 1))
+    return seconds * load * float(os.environ.get("OFENET_TEST_TIMEOUT_SCALE", "1"))
+
+
 def signal_at(cmd, marker, signum=signal.SIGINT, delay=0.0, timeout=120, env=None, group=True):
     """Start `cmd` as a terminal would and, once a line of its stdout holds `marker` (and `delay` seconds more), send
     `signum` (SIGINT: Ctrl-C; SIGKILL: a kill) to its whole process group (group=False: to it alone). Returns (return
@@ -115,14 +126,14 @@ def signal_at(cmd, marker, signum=signal.SIGINT, delay=0.0, timeout=120, env=Non
     with open(f"/proc/{proc.pid}/task/{proc.pid}/children") as f:
         children = {int(pid): ignores(int(pid), signal.SIGINT) for pid in f.read().split()}
     (os.killpg if group else os.kill)(proc.pid, signum)
-    _, err = proc.communicate(timeout=timeout)
+    _, err = proc.communicate(timeout=limit(timeout))
     return proc.returncode, err, children
 
 
 def run_script(script, *args, timeout=300, check=True):
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
     proc = subprocess.run([sys.executable, os.path.join(ROOT, script), *map(str, args)], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=limit(timeout))
     if check and proc.returncode != 0:
         raise AssertionError(f"{script} {' '.join(map(str, args))} exited {proc.returncode}:\n{proc.stderr[-3000:]}")
     return proc
@@ -211,7 +222,7 @@ def run_in_process(script, *args):
 def harness(*args, check=True, timeout=900):
     """benchmark/run.py on these flags, a process of its own: the finished process (check: one that exited 0)."""
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "run.py"), *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout,
+                          capture_output=True, text=True, timeout=limit(timeout),
                           env=dict(os.environ, PYTHONWARNINGS="ignore"))
     if check and proc.returncode != 0:
         raise AssertionError(f"run.py exited {proc.returncode}:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")

@@ -20,6 +20,7 @@ from conftest import (
     ROOT,
     TINY_ARGS,
     harness,
+    limit,
     load_script,
     read_csv,
     read_json,
@@ -225,7 +226,7 @@ def test_a_sigterm_stops_a_background_harness_and_its_runs_in_their_lines(tmp_pa
         while "step " not in log.read_text() and proc.poll() is None:
             time.sleep(0.1)
         os.kill(proc.pid, signal.SIGTERM)  # the harness alone, as `kill <pid>` does
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=limit(120))
     finally:
         proc.kill()
     assert proc.returncode == 143 and "Traceback" not in err, err
@@ -396,7 +397,7 @@ def test_a_plan_piped_into_head_ends_without_a_traceback():
     assert proc.stdout.readline().startswith("suite paper: 200 runs")
     proc.stdout.close()  # as `| head -1` does, with some 400 lines still to print
     err = proc.stderr.read()
-    proc.wait(timeout=120)
+    proc.wait(timeout=limit(120))
     assert "Traceback" not in err and "BrokenPipeError" not in err, err[-2000:]
     # the plan builds HalfCheetah for its sizes: MuJoCo's note on its XML is not a new user's first line
     assert "WARNING" not in err, err[:300]
@@ -661,7 +662,7 @@ def test_a_run_that_another_process_takes_up_after_the_plan_is_skipped_when_its_
 @pytest.mark.slow
 def test_throughput_quick_mode_times_every_script(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "throughput.py"), "--quick", "--output",
-                           str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=900)
+                           str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=limit(900))
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     results = read_json(tmp_path / "throughput.json")["results"]
     assert set(results) == {"sac_ofe.py OFE", "sac_ofe.py raw", "td3_ofe.py OFE", "td3_ofe.py raw", "ppo_ofe.py OFE",

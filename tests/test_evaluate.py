@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, TINY_ARGS, load_script, read_csv, read_json, run_script, tiny_run
+from conftest import ROOT, TINY_ARGS, limit, load_script, read_csv, read_json, run_script, tiny_run
 
 import run_utils as ru
 
@@ -306,8 +306,9 @@ def test_a_video_dir_under_a_file_is_refused_before_any_episode(tmp_path):
                         "(see --video-dir)"
 
 
-DOC_PAGES = ["README.md"] + sorted(os.path.join("docs", p) for p in os.listdir(os.path.join(ROOT, "docs"))
-                                    if p.endswith(".md"))
+DOC_PAGES = ["README.md"] + sorted(os.path.relpath(os.path.join(d, f), ROOT)
+                                    for d, _, files in os.walk(os.path.join(ROOT, "docs")) for f in files
+                                    if f.endswith(".md"))
 
 
 def command_blocks(page):
@@ -342,7 +343,7 @@ def test_the_docs_film_example_runs_as_written_on_a_fresh_clone(tmp_path):
         assert words[0] == "python" and not os.path.isabs(words[1])
         env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
         proc = subprocess.run([sys.executable, os.path.join(ROOT, words[1]), *words[2:]], cwd=tmp_path, env=env,
-                              capture_output=True, text=True, timeout=600)
+                              capture_output=True, text=True, timeout=limit(600))
         assert proc.returncode == 0, f"{line}:\n{proc.stderr[-2000:]}"
         out.append(proc.stdout)
     video = "runs/film-example/videos/episode0.mp4"

@@ -7,7 +7,7 @@ import sys
 from types import SimpleNamespace
 
 import pytest
-from conftest import FAST_LOOP_RUNS, ROOT, pytest_collection_modifyitems
+from conftest import FAST_LOOP_RUNS, ROOT, limit, pytest_collection_modifyitems
 
 
 class Item(SimpleNamespace):
@@ -71,6 +71,6 @@ def test_pytest_runs_the_node_ids_of_the_issue():
     """Issue 40's two commands, as a developer types them (they exited 4): collected, exit 0."""
     proc = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n", "0", "-p", "no:cacheprovider",
                            SMOKE, "tests/test_ml_sac.py::test_sizes"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          cwd=ROOT, capture_output=True, text=True, timeout=limit(300))
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "4 tests collected" in proc.stdout

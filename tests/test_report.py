@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import ROOT
+from conftest import ROOT, limit
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import report  # noqa: E402
@@ -38,7 +38,7 @@ def write_config(path, script, returns, **args):
 
 def report_cli(*args):
     return subprocess.run([sys.executable, "-W", "error::FutureWarning", os.path.join(ROOT, "benchmark", "report.py"),
-                           *map(str, args)], capture_output=True, text=True, timeout=300)
+                           *map(str, args)], capture_output=True, text=True, timeout=limit(300))
 
 
 def test_report_on_hand_made_csvs_with_known_answers(tmp_path):

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, read_csv, read_json, signal_at
+from conftest import ROOT, limit, read_csv, read_json, signal_at
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
@@ -334,7 +334,7 @@ def check_cmd(output, **flags):
 
 def run_check(output, **flags):
     """Run check_cmd(output, **flags) to its end."""
-    return subprocess.run(check_cmd(output, **flags), cwd=ROOT, capture_output=True, text=True, timeout=600,
+    return subprocess.run(check_cmd(output, **flags), cwd=ROOT, capture_output=True, text=True, timeout=limit(600),
                           env=CHECK_ENV)
 
 

@@ -2,6 +2,7 @@
 and each asker gets a copy of its own."""
 
 import itertools
+import os
 import subprocess
 import threading
 import time
@@ -92,3 +93,17 @@ def test_xdist_workers_share_the_sessions_folder(tmp_path, request, tmp_path_fac
     shared = request.getfixturevalue("shared")
     base = tmp_path_factory.getbasetemp()
     assert shared.cache == (base.parent if hasattr(request.config, "workerinput") else base) / "shared"
+
+
+def test_a_starved_machine_makes_the_subprocess_limits_longer_not_red(monkeypatch):
+    """Issue 60, item 4: the limits scale with the load per core (at least 1) and OFENET_TEST_TIMEOUT_SCALE."""
+    from conftest import limit
+
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.delenv("OFENET_TEST_TIMEOUT_SCALE", raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.1, 0.1, 0.1))
+    assert limit(300) == 300  # idle: the figure as written
+    monkeypatch.setattr(os, "getloadavg", lambda: (3.0 * cores, 0.0, 0.0))
+    assert limit(300) == 900  # three loads a core: three times as long
+    monkeypatch.setenv("OFENET_TEST_TIMEOUT_SCALE", "2")
+    assert limit(300) == 1800

@@ -10,7 +10,7 @@ import sys
 
 import pandas as pd
 import pytest
-from conftest import ROOT, harness, read_json, smoke_suite
+from conftest import ROOT, harness, limit, read_json, smoke_suite
 
 sys.path.insert(0, os.path.join(ROOT, "benchmark"))
 import run as harness_module  # noqa: E402
@@ -174,7 +174,7 @@ def test_a_list_piped_into_head_stages_every_finished_run_and_ends_without_a_tra
                             env=dict(os.environ, PYTHONWARNINGS="ignore"))
     proc.stdout.close()  # as `| head -1` does once it has its line; here before the first, so that the pipe is closed
     err = proc.stderr.read()
-    assert proc.wait(timeout=120) == 1, err[-2000:]
+    assert proc.wait(timeout=limit(120)) == 1, err[-2000:]
     assert "Traceback" not in err and "BrokenPipeError" not in err, err[-2000:]
     staged = subprocess.run(["git", "diff", "--cached", "--name-only"], cwd=tmp_path, capture_output=True, text=True,
                             check=True).stdout.split()
