@@ -676,6 +676,27 @@ class Args:
     also: tuple[str, ...] = ()
     """more folders of runs reported with RESULTS_DIR's, e.g. another suite's task folder whose runs this suite
     borrows (benchmark/results/medium/Ant-v4 beside medium-ablation)"""
+    docs: bool = False
+    """also write what a results page shows (report.md, curves.png, evaluations_long.csv: the per-seed CSV) into
+    docs/results/<RESULTS_DIR's folder name>/, where the suite's page (README.md there) links them"""
+
+
+# What a suite's results page shows of its report, copied into docs/results/<suite>/ (--docs): one scheme for all
+DOCS_FILES = ("report.md", "curves.png", "evaluations_long.csv")
+DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "results")
+
+
+def publish(output_dir: str, suite: str) -> str:
+    """Copy the report's DOCS_FILES from output_dir into docs/results/<suite>/ (each replaced whole); its folder."""
+    folder = os.path.join(DOCS, suite)
+    os.makedirs(folder, exist_ok=True)
+    for name in DOCS_FILES:
+        with open(os.path.join(output_dir, name), "rb") as f:
+            data = f.read()
+        with open(os.path.join(folder, name) + ".tmp", "wb") as f:
+            f.write(data)
+        os.replace(os.path.join(folder, name) + ".tmp", os.path.join(folder, name))
+    return folder
 
 
 def main(args: Args) -> int:
@@ -690,7 +711,12 @@ def main(args: Args) -> int:
         existing = os.path.dirname(existing)
     if not os.path.isdir(existing):
         raise SystemExit(f"report.py: error: --output-dir {output_dir}: {existing} is a file")
-    return 0 if report(args.results_dir, args.window, args.bars, args.title, output_dir, args.also)["runs"] else 1
+    if not report(args.results_dir, args.window, args.bars, args.title, output_dir, args.also)["runs"]:
+        return 1
+    if args.docs:
+        folder = publish(output_dir, os.path.basename(os.path.abspath(args.results_dir)))
+        print(f"report: {', '.join(DOCS_FILES)} -> {folder}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -143,3 +143,19 @@ def test_the_report_takes_another_suites_runs_beside_its_own(tmp_path):
     assert "SAC no-bn" in (tmp_path / "cli" / "report.md").read_text()
     with pytest.raises(SystemExit, match="no such folder: .*nowhere"):
         report.main(report.Args(str(tmp_path / "mine"), also=(str(tmp_path / "nowhere"),)))
+
+
+def test_the_report_writes_a_suites_page_files_into_its_docs_folder_in_one_scheme(tmp_path, monkeypatch):
+    """report.py --docs: report.md, curves.png and the per-seed CSV land in docs/results/<suite>/ under the same
+    names for every suite (issue 59), beside the page that links them."""
+    run_dir = tmp_path / "results" / "my-suite" / "Hopper-v4" / "sac" / "seed1"
+    ended_run(run_dir, [100, 200], summary_steps=200)
+    (run_dir / "evaluations.csv").write_text(",".join(report.COLUMNS) + "\n100,1,0,1,,1,1\n200,2,0,1,,1,1\n")
+    (run_dir / "run.json").write_text(json.dumps({"env_id": "Hopper-v4", "label": "SAC", "algo": "SAC", "role": "raw",
+                                                  "seed": 1, "steps": 200}))
+    monkeypatch.setattr(report, "DOCS", str(tmp_path / "docs" / "results"))
+    assert report.main(report.Args(str(tmp_path / "results" / "my-suite"), window=100, docs=True)) == 0
+    folder = tmp_path / "docs" / "results" / "my-suite"
+    assert sorted(os.listdir(folder)) == sorted(report.DOCS_FILES)
+    made = tmp_path / "results" / "my-suite" / "report"
+    assert (folder / "report.md").read_text() == (made / "report.md").read_text()
