@@ -199,7 +199,7 @@ SUITES = {
 # over whole runs (random phase and pre-training included), for --dry-run's estimate of CPU-hours, per CPU model (its
 # /proc/cpuinfo model name): (with an OFENet, without), rounded. The Intel Xeon: SAC from the `short` suite's 14
 # finished runs (50k steps over their mean seconds: 27 SPS with an OFENet, 92 without; a run took 20% less to 48%
-# more than the mean, with the load beside it; docs/results-short.md), PPO from `ppo-arms` (120-260 and 620-1420
+# more than the mean, with the load beside it; docs/results/short/README.md), PPO from `ppo-arms` (120-260 and 620-1420
 # SPS), the others from docs/learning-checks.md. The AMD EPYC: the median over its stored runs' run_summary.json
 # (2026-12-16 to 24; the name covers machines of different speeds, so each spans several-fold): SAC (OFE) 21 (22 runs,
 # 7.8-43.2), SAC 61 (22 runs, 13.1-100.7), PPO (OFE) 145 (74 runs, 48.8-271.0), PPO 300 (15 runs, 218.5-559.1); where

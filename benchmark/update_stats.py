@@ -1,6 +1,6 @@
 """Per-run means of TensorBoard scalars (PPO's approx_kl and clipfrac, by default), for a folder of runs.
 
-    python benchmark/update_stats.py benchmark/results/ppo --out docs/ppo-update-stats.csv
+    python benchmark/update_stats.py benchmark/results/ppo --out docs/results/ppo/update-stats.csv
 
 For each run (a folder with evaluations.csv and TensorBoard events, or the run_summary.json that the harness writes
 for the results store) and each tag: the mean over the whole run, and over its first and second halves of steps.

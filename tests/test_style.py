@@ -56,8 +56,10 @@ def test_readme_commands_are_the_ones_ci_runs():
     assert any("pip install --quiet torch==2.13.0" in line for line in ci)
 
 
-PAGES = ["README.md"] + sorted(os.path.join("docs", p) for p in os.listdir(os.path.join(ROOT, "docs"))
-                                if p.endswith(".md"))
+# every page of docs/, its results folders' included (docs/results/<suite>/README.md and report.md)
+PAGES = ["README.md"] + sorted(os.path.relpath(os.path.join(d, f), ROOT)
+                                for d, _, files in os.walk(os.path.join(ROOT, "docs")) for f in files
+                                if f.endswith(".md"))
 
 
 def prose(text):
@@ -209,9 +211,9 @@ def test_the_headline_table_says_what_its_pages_say():
     """Each row of the README's table of results carries figures from the page it links: a number in the row
     that its suite's page does not hold is a copy that drifted."""
     text = open(os.path.join(ROOT, "README.md")).read()
-    table = [line for line in text.split("## Results so far")[1].split("\n## ")[0].splitlines()
-             if line.startswith("| `")]
-    assert len(table) >= 4
+    table = [line for line in text.split("## Results: does OFENet help?")[1].split("\n## ")[0].splitlines()
+             if line.startswith("| ") and "](docs/" in line]
+    assert len(table) >= 8
     drifted = []
     for row in table:
         (page,) = re.findall(r"\]\((docs/[^)]+\.md)\)", row)
@@ -239,3 +241,14 @@ def test_a_flag_that_defaults_to_on_describes_its_no_flag(path):
                 isinstance(node.value, ast.Constant) and node.value.value is True:
             flag = "--no-" + node.target.id.replace("_", "-")
             assert args.body[i + 1].value.value.startswith(flag), f"{path}: the help of {flag}"
+
+
+def test_docs_top_level_holds_pages_only_and_its_index_lists_every_page():
+    """docs/ (issue 59): pages at the top, each suite's generated files in docs/results/<suite>/; docs/README.md links
+    every page once (the generated report.md files are reached from their suites' pages)."""
+    top = os.listdir(os.path.join(ROOT, "docs"))
+    assert not [f for f in top if os.path.isfile(os.path.join(ROOT, "docs", f)) and not f.endswith(".md")], top
+    indexed = [path for _, path, _ in links("docs/README.md")]
+    pages = [p for p in PAGES if p.startswith("docs/") and p != "docs/README.md" and not p.endswith("/report.md")]
+    assert sorted(set(indexed) & set(pages)) == sorted(pages), f"docs/README.md misses {set(pages) - set(indexed)}"
+    assert "](docs/README.md)" in open(os.path.join(ROOT, "README.md")).read()
