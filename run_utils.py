@@ -5,6 +5,18 @@ seeding, the replay buffer, evaluation with optional video, and `Run`: the run d
 config.json, evaluations.csv, TensorBoard, progress lines and checkpoints. Everything here takes plain values
 (dicts, paths, modules, callables; `cli` any dataclass), never a script's `Args` object or `Agent`, and imports no
 script, so it reads alone. The algorithms, their networks and the OFENet stay in the scripts.
+
+Contents, one section each, in this order (search for the section's `# ----` line):
+- refusals: `fail`, `one_line_errors`, `cli`, `check_numbers`, `check_flags`, `parse_env_kwargs`, SIGTERM handling
+- environments: `make_env`, `target_dim_for`, `seed_for`, `env_state` / `set_env_state` (what a checkpoint keeps)
+- torch: `seed_torch`, `frozen`, `compiled`, `RawFeatures`, `same_params_widths`, `ReplayBuffer`, `RunningMeans`
+- evaluation and video: `evaluate`, `discounted_returns`, `write_video`
+- the run directory: `prepare_run_dir`, `EvaluationLog`, the run lock, and `Run` (`Run.start`, `Run.evaluate`,
+  `Run.save_checkpoint` / `Run.load_checkpoint`, `Run.finish`)
+
+One module, not a package of five (issue 59): the scripts, evaluate.py and the tests reach every name as `ru.<name>`
+and the tests replace some there (`ru.make_env`, `ru.ReplayBuffer`, this module's clock); in a package, a name
+replaced on the package would no longer reach the submodule that calls it.
 """
 
 import contextlib
