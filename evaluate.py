@@ -64,6 +64,12 @@ def load_script(name: str):
     return module
 
 
+def first_sentence(e: Exception) -> str:
+    """What went wrong, without what torch goes on to advise (for a file of more than tensors: to load it with
+    weights_only=False, which runs whatever code a pickle holds)."""
+    return ru.first_line(e).split(". ")[0].rstrip(".")
+
+
 def from_checkpoint(path: str) -> dict:
     """What model.pt would hold, from a killed run's checkpoint: its networks and arguments, and the sizes that
     model.pt records, from the task as the script computes them."""
@@ -71,7 +77,7 @@ def from_checkpoint(path: str) -> dict:
         state = torch.load(path, map_location="cpu", weights_only=False)  # ours: it holds the RNGs' states
         args, modules, step = state["args"], state["agent"]["modules"], state["step"]
     except Exception as e:  # a truncated or foreign file fails in many ways
-        ru.fail(f"cannot read {path} ({type(e).__name__}: {ru.first_line(e)})")
+        ru.fail(f"cannot read {path} ({type(e).__name__}: {first_sentence(e)})")
     env = ru.make_env(args["env_id"], json.loads(args["env_kwargs"]))
     target_dim = ru.target_dim_for(env, args["ofe_target_dim"]) if "ofe_target_dim" in args else None
     model = {"args": args, "obs_dim": env.observation_space.shape[0], "act_dim": env.action_space.shape[0],
@@ -89,7 +95,8 @@ def load_agent(run_dir: str):
             model = torch.load(path, map_location="cpu", weights_only=True)
             model["args"], model["obs_dim"]
         except Exception as e:  # a truncated or foreign file fails in many ways
-            ru.fail(f"cannot read {path} ({type(e).__name__}: {ru.first_line(e)})")
+            ru.fail(f"cannot read {path} ({type(e).__name__}: {first_sentence(e)}): a damaged file, or none of "
+                    "these scripts' model.pt")
     elif os.path.isfile(checkpoint):
         path, model = checkpoint, from_checkpoint(checkpoint)
     else:

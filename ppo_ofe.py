@@ -254,6 +254,7 @@ class OFENet(nn.Module):
         if block == "resnet" and num_layers % 2:
             raise ValueError(f"a ResNet needs an even num_layers (two per block), not {num_layers}")
         target_dim = obs_dim if target_dim is None else target_dim
+        self.obs_dim, self.act_dim = obs_dim, act_dim
         if not 0 <= target_dim <= obs_dim:
             raise ValueError(f"target_dim ({target_dim}) must lie in [0, obs_dim={obs_dim}]")
         config = (num_layers, total_units, activation, block, batchnorm)
@@ -264,10 +265,14 @@ class OFENet(nn.Module):
         self.eval()
 
     def encode_obs(self, obs):
+        if obs.shape[-1] != self.obs_dim:  # torch's own error names neither the OFENet nor the width it needs
+            raise ValueError(f"the OFENet takes observations of {self.obs_dim} entries, not {obs.shape[-1]}")
         return self.phi_o(obs)
 
     def encode_action(self, z_o, act):
         """z_oa from an already computed z_o."""
+        if act.shape[-1] != self.act_dim:
+            raise ValueError(f"the OFENet takes actions of {self.act_dim} entries, not {act.shape[-1]}")
         return self.phi_oa(torch.cat([z_o, act], dim=-1))
 
     def encode_obs_action(self, obs, act):

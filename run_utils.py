@@ -204,9 +204,9 @@ def check_numbers(args: dict):
     for name, value in args.items():
         if (name.endswith("_lr") or name in ("learning_rate", "alpha")) and not 0 < value < math.inf:
             fail(f"{flag(name)} must be positive and finite, not {value}")
-    for name in ("exploration_noise", "policy_noise", "noise_clip"):
+    for name in ("exploration_noise", "policy_noise", "noise_clip", "lambda_m"):
         if name in args and not 0 <= args[name] < math.inf:
-            fail(f"{flag(name)} must not be negative, not {args[name]}")
+            fail(f"{flag(name)} must be a finite number >= 0, not {args[name]}")
     if "obs_clip" in args and not args["obs_clip"] > 0:
         fail(f"--obs-clip must be positive, not {args['obs_clip']}")
     if "seed" in args and not 0 <= args["seed"] <= SEED_MAX:
@@ -268,8 +268,15 @@ def check_flags(args: dict, positive: tuple, non_negative: tuple = (), random_ph
     if random_phase and args[random_phase] >= args["total_timesteps"]:
         fail(f"{flag(random_phase)} ({args[random_phase]}) must be below --total-timesteps "
              f"({args['total_timesteps']}): the run would act at random and train nothing")
+    for name, value in args.items():  # the float flags no range above holds: NaN or inf means nothing in any of them
+        if isinstance(value, float) and not math.isfinite(value):
+            fail(f"{flag(name)} must be a finite number, not {value}")
     if args["resume"] and args["overwrite"]:
         fail("--resume continues a run and --overwrite replaces it: choose one")
+    cores = os.cpu_count() or 1
+    if args["threads"] > cores:  # odd, not wrong: another machine may run this command
+        print(f"warning: --threads {args['threads']} on {cores} cores: torch threads beyond the cores slow a run down",
+              file=sys.stderr, flush=True)
     return env_kwargs
 
 
@@ -611,6 +618,8 @@ def write_video(path: str, frames: list, fps: int):
 # ---------------- the run directory ----------------
 PROGRESS_S = 30.0  # the longest a run goes without a line of progress
 RESULT_FILES = ("config.json", "evaluations.csv", "checkpoint.pt", "checkpoint.json", "model.pt")
+# what else describes a run's model, and goes with it on --overwrite: evaluate.py's check, the harness's summary, films
+ABOUT_RESULTS = ("evaluate.json", "run_summary.json", "videos")
 CSV_FIELDS = ("global_step", "return_mean", "return_std", "length_mean", "aux_loss", "sps", "wall_time_s")
 # Arguments that may change when a run is resumed; every other one must match the checkpoint's.
 RESUMABLE_ARGS = ("total_timesteps", "output_dir", "resume", "overwrite", "cuda", "threads", "track",
@@ -737,6 +746,8 @@ def prepare_run_dir(args: dict, needed_bytes: int, buffer_flag: str) -> str:
         if not args["output_dir"]:
             fail("--resume needs the --output-dir of the run to continue")
         if not os.path.isfile(os.path.join(run_dir, "checkpoint.pt")):
+            if os.path.isfile(os.path.join(run_dir, "model.pt")):  # a finished run removes its checkpoint
+                fail(f"the run in {run_dir} has finished (model.pt): nothing to resume; --overwrite replaces it")
             fail(f"no checkpoint to resume in {run_dir} (is --checkpoint-frequency 0, or did the run end early?)")
     elif any(os.path.exists(os.path.join(run_dir, f)) for f in RESULT_FILES):
         if not args["overwrite"] and not failed_start(run_dir):
@@ -873,7 +884,9 @@ class Run:
         if self.args["overwrite"]:  # only now, after every refusal and wandb's start: a failed start loses nothing
             for name in os.listdir(self.dir):
                 old_id = name == "wandb_id.txt" and not self.args["track"]  # --track has just written the new one
-                if name in RESULT_FILES or name.startswith("events.out.tfevents") or old_id:
+                if name == "videos":
+                    shutil.rmtree(os.path.join(self.dir, name), ignore_errors=True)
+                elif name in RESULT_FILES + ABOUT_RESULTS or name.startswith("events.out.tfevents") or old_id:
                     os.remove(os.path.join(self.dir, name))
         if config is not None:
             text = json.dumps({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
@@ -993,7 +1006,9 @@ class Run:
                 aux_text += f" (target variance {target_var:.4g})"
         self.writer.flush()  # TensorBoard holds what evaluations.csv does before the line says so
         # The random phase runs far faster than learning: its speed says nothing of the time left.
-        if self.step_interval >= self.learning_starts:
+        if step >= self.args["total_timesteps"]:  # the last line: nothing is left, whatever phase the interval held
+            eta = "00:00:00"
+        elif self.step_interval >= self.learning_starts:
             eta = time.strftime("%H:%M:%S", time.gmtime((self.args["total_timesteps"] - step) / max(sps, 1e-9)))
         else:
             eta = "once learning has run for a while"

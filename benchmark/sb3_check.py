@@ -23,7 +23,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)  # this tree's ofenet package, installed or not
@@ -140,7 +140,10 @@ def train_and_evaluate(name: str, seed: int, args: Args) -> tuple:
                 self.learn_start, self.eval_seconds = time.perf_counter(), 0.0
             return True
 
-    model = make_algo(name, gym.make(args.env_id), seed, args)
+    try:
+        model = make_algo(name, gym.make(args.env_id), seed, args)
+    except ValueError as e:  # the OFE classes' refusals of their settings (e.g. too few random steps for a batch)
+        raise SystemExit(f"sb3_check.py: error: {e}")
     callback = EvaluateAndTime()
     t_start = time.perf_counter()
     model.learn(args.total_timesteps, callback=callback)
@@ -218,6 +221,21 @@ def main(args: Args) -> int:
     import stable_baselines3
     import torch
 
+    # the device the runs use, in the JSON: SB3 would quietly train on the CPU where --device names a missing GPU
+    device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    try:
+        if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+            raise SystemExit(f"sb3_check.py: error: --device {args.device}: this machine has no CUDA GPU "
+                             "(use cpu or auto)")
+    except RuntimeError:
+        raise SystemExit(f"sb3_check.py: error: --device {args.device!r} is no torch device (cpu, cuda, cuda:1, auto)")
+    args = replace(args, device=device)
+    import run_utils
+
+    try:  # an unknown id, a non-Box task: one line before any run
+        run_utils.make_env(args.env_id, {}).close()
+    except run_utils.Refusal as e:
+        raise SystemExit(f"sb3_check.py: error: {e}")
     torch.set_num_threads(args.threads)
     cpu = report.cpu_name()
     machine = f"{cpu}, {os.cpu_count()} cores, {args.threads} torch threads, device {args.device}"

@@ -74,6 +74,9 @@ def main(args: Args) -> int:
             if "run_summary.json" not in files:
                 write_run_summary(root, steps)
             finished.append(root)
+    if not finished and not unfinished:  # a mistyped folder, as report.py refuses one
+        raise SystemExit(f"store.py: error: no run under {' '.join(args.results_dirs)} (a harness run's folder "
+                         "holds its run.json)")
     if args.git_add and finished:  # staged before the list is printed: a list piped into `head` stages them all
         paths = [os.path.join(r, name) for r in finished for name in STORED]
         code = subprocess.run(["git", "add", "--", *paths]).returncode
