@@ -222,7 +222,7 @@ def plan(args: Args) -> list:
                 if sps is None:
                     sps, speed_from = alike.get(command_key(command, COST_NEUTRAL)), "alike"
                 if sps is None:
-                    sps, speed_from = suites.estimated_sps(method, cpu), "table"
+                    sps, speed_from = suites.estimated_sps(method, cpu, env_id), "table"
                 runs.append({"key": f"{env_id}/{key}/seed{seed}", "env_id": env_id, "method": key,
                              "label": method.label, "algo": method.algo, "role": method.role, "seed": seed,
                              "script": method.script, "steps": steps, "run_dir": run_dir, "command": command,

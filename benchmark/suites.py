@@ -190,6 +190,11 @@ SUITES = {
                              ("sac-ofe", "sac", "sac-same-params", "sac-freeze-ofe", "sac-no-bn", "sac-no-aux",
                               "sac-obs27", "sac-ofe-obs27"), 3, 300_000, window=50_000, checkpoint_frequency=10_000,
                              borrow=("medium",)),
+    # Issue 58: the paper's largest SAC gain, on Gymnasium's 376-d Humanoid-v4 (the 84 contact forces out of the
+    # OFENet's target, as the release), with the paper's 8 layers; `medium-ablation`'s settings otherwise. A SAC
+    # (OFE) run here is ~7.5 h (TASK_SPEED), under the issue's 10 h: 300k steps, not 200k.
+    "humanoid": Suite("SAC (OFE) against SAC on Humanoid-v4 (376-d), 300k steps, 3 seeds", ("Humanoid-v4",),
+                      ("sac-ofe", "sac"), 3, 300_000, window=50_000, checkpoint_frequency=10_000),
     "dimensionality": Suite("Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah-v4, five seeds",
                             ("HalfCheetah-v4",), tuple(f"sac-ofe-u{u}" for u in (4, 8, 16, 32, 64, 128)), 5,
                             1_000_000),
@@ -214,10 +219,17 @@ EST_SPS = {
 EST_CPU = "Intel(R) Xeon(R) Processor"  # whose figures stand in for a CPU the table does not know
 
 
-def estimated_sps(method: Method, cpu: str = EST_CPU) -> float:
+# A task's speed as a share of the table's (with an OFENet, without), where it is far from the small tasks' that the
+# table holds. Humanoid-v4: throughput.py's learning steps beside one other one-thread run on the AMD EPYC
+# (2026-12-25): SAC (OFE) with 8 layers 11.0 SPS, SAC 35.4, against the table's 21 and 61.
+TASK_SPEED = {"Humanoid-v4": (11.0 / 21, 35.4 / 61)}
+
+
+def estimated_sps(method: Method, cpu: str = EST_CPU, env_id: str = "") -> float:
     with_ofe, without = EST_SPS.get(cpu, EST_SPS[EST_CPU])
     raw = "--no-ofe" in method.flags or "--same-params" in method.flags
-    return (without if raw else with_ofe).get(method.script, with_ofe["sac_ofe.py"])
+    share = TASK_SPEED.get(env_id, (1.0, 1.0))[raw]
+    return (without if raw else with_ofe).get(method.script, with_ofe["sac_ofe.py"]) * share
 
 
 # Every script's default --learning-starts (tests/test_benchmark.py compares them).

@@ -417,6 +417,25 @@ def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_
 
 
 
+def test_humanoids_estimate_is_its_measured_share_of_the_tables(tmp_path):
+    """Humanoid-v4's 376-d observation and 8-layer OFENet run at half the small tasks' speed (issue 58): the plan
+    of a suite that names it counts its runs' hours at its own speed, the other tasks' at the table's."""
+    ofe, raw = suites.METHODS["sac-ofe"], suites.METHODS["sac"]
+    assert suites.estimated_sps(ofe, "AMD EPYC", "Humanoid-v4") == pytest.approx(11.0)
+    assert suites.estimated_sps(raw, "AMD EPYC", "Humanoid-v4") == pytest.approx(35.4)
+    assert suites.estimated_sps(ofe, "AMD EPYC", "Hopper-v4") == 21
+    runs = harness_module.plan(harness_module.parse(["--suite", "humanoid", "--seeds", "1", "--results-dir",
+                                                     str(tmp_path)]))
+    cost = {run["method"]: run["cost_s"] for run in runs}
+    cpu = report.cpu_name()
+    assert cost == pytest.approx({m: 300_000 / suites.estimated_sps(suites.METHODS[m], cpu, "Humanoid-v4")
+                                  for m in ("sac-ofe", "sac")})
+    assert cost["sac-ofe"] > 300_000 / suites.estimated_sps(ofe, cpu) * 1.5
+    command = {run["method"]: run["command"] for run in runs}  # the paper's depth for Humanoid
+    assert command["sac-ofe"][command["sac-ofe"].index("--ofe-layers") + 1] == "8"
+    assert "--ofe-layers" not in command["sac"] and "--no-ofe" in command["sac"]
+
+
 def test_the_estimate_takes_the_suites_finished_runs_speed_on_this_cpu(tmp_path):
     """A CPU model's table figure can be off twice over (the AMD EPYC ran at two speeds): a task and method's
     finished runs in the suite's folder, on this CPU model, give their median SPS instead."""
