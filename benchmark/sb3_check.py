@@ -143,7 +143,7 @@ def train_and_evaluate(name: str, seed: int, args: Args) -> tuple:
     try:
         model = make_algo(name, gym.make(args.env_id), seed, args)
     except ValueError as e:  # the OFE classes' refusals of their settings (e.g. too few random steps for a batch)
-        raise SystemExit(f"sb3_check.py: error: {e}")
+        raise SystemExit(f"sb3_check.py: error: {e}") from None
     callback = EvaluateAndTime()
     t_start = time.perf_counter()
     model.learn(args.total_timesteps, callback=callback)
@@ -228,14 +228,15 @@ def main(args: Args) -> int:
             raise SystemExit(f"sb3_check.py: error: --device {args.device}: this machine has no CUDA GPU "
                              "(use cpu or auto)")
     except RuntimeError:
-        raise SystemExit(f"sb3_check.py: error: --device {args.device!r} is no torch device (cpu, cuda, cuda:1, auto)")
+        raise SystemExit(f"sb3_check.py: error: --device {args.device!r} is no torch device (cpu, cuda, cuda:1, "
+                         "auto)") from None
     args = replace(args, device=device)
     import run_utils
 
     try:  # an unknown id, a non-Box task: one line before any run
         run_utils.make_env(args.env_id, {}).close()
     except run_utils.Refusal as e:
-        raise SystemExit(f"sb3_check.py: error: {e}")
+        raise SystemExit(f"sb3_check.py: error: {e}") from None
     torch.set_num_threads(args.threads)
     cpu = report.cpu_name()
     machine = f"{cpu}, {os.cpu_count()} cores, {args.threads} torch threads, device {args.device}"

@@ -106,7 +106,8 @@ def test_store_on_a_folder_without_runs_refuses_it(tmp_path):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmark", "store.py"), str(tmp_path)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1 and proc.stdout == ""
-    assert proc.stderr.strip() == f"store.py: error: no run under {tmp_path} (a harness run's folder holds its run.json)"
+    assert proc.stderr.strip() == \
+        f"store.py: error: no run under {tmp_path} (a harness run's folder holds its run.json)"
 
 
 @pytest.mark.parametrize("device,expected", [
