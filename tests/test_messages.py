@@ -72,7 +72,7 @@ def test_ppos_no_aux_names_its_one_critic():
 
 def test_positional_arguments_are_named_for_what_they_are():
     assert help_of("evaluate.py")[0].endswith("[OPTIONS] RUN_DIR")
-    assert "[-h] RESULTS_DIR " in help_of("benchmark/report.py")[0]
+    assert help_of("benchmark/report.py")[0].endswith("[OPTIONS] RESULTS_DIR")  # its many options folded by tyro
 
 
 class AsciiOut(io.StringIO):
