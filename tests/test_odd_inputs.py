@@ -1,7 +1,8 @@
 """Inputs a new user tried (issue 60, item 2): each bad one is one clear line, each odd one a warning, and what an
 earlier run wrote goes with it on --overwrite."""
-import importlib.util
+import importlib
 import os
+import random
 import subprocess
 import sys
 from dataclasses import asdict
@@ -15,13 +16,6 @@ import run_utils as ru
 OFENET_COPIES = ["sac_ofe.py", "td3_ofe.py", "ppo_ofe.py", "arch_search.py", "ofenet/network.py"]
 
 
-def load_module(path):
-    spec = importlib.util.spec_from_file_location(os.path.basename(path)[:-3], os.path.join(ROOT, path))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def refused(call, *args):
     with pytest.raises(SystemExit) as e:
         call(*args)
@@ -33,7 +27,8 @@ def refused(call, *args):
 @pytest.mark.parametrize("path", OFENET_COPIES)
 def test_the_ofenet_names_the_widths_it_takes(path):
     """A user pasting the OFENet into their code: torch's `mat1 and mat2 shapes cannot be multiplied` names neither."""
-    ofe = load_module(path).OFENet(11, 3)
+    module = importlib.import_module("ofenet.network") if path.startswith("ofenet/") else load_script(path)
+    ofe = module.OFENet(11, 3)
     with pytest.raises(ValueError, match=r"^the OFENet takes observations of 11 entries, not 17$"):
         ofe.encode_obs(torch.zeros(4, 17))
     with pytest.raises(ValueError, match=r"^the OFENet takes actions of 3 entries, not 2$"):
@@ -91,7 +86,9 @@ def test_the_last_progress_line_has_nothing_left(tmp_path):
     assert lines[-1].startswith("step 300/300 ") and lines[-1].endswith("| ETA 00:00:00"), lines
 
 
-@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 not a zip", os.urandom(3000)])
+# the same bytes in every xdist worker (each collects the tests itself), named by ids
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 not a zip", random.Random(0).randbytes(3000)],
+                         ids=["empty", "not-a-zip", "random-bytes"])
 def test_a_garbage_model_pt_is_one_line_without_torchs_advice_to_unpickle_it(tmp_path, content):
     evaluate = load_script("evaluate.py")
     (tmp_path / "model.pt").write_bytes(content)
@@ -116,7 +113,7 @@ def test_store_on_a_folder_without_runs_refuses_it(tmp_path):
     ("gpu", "--device 'gpu' is no torch device (cpu, cuda, cuda:1, auto)")])
 def test_sb3_check_refuses_a_device_it_would_not_run_on(tmp_path, monkeypatch, device, expected):
     """SB3 quietly trains on the CPU where cuda is missing, and sb3_check.json said "device": "cuda"."""
-    sb3_check = load_module("benchmark/sb3_check.py")
+    sb3_check = load_script("benchmark/sb3_check.py")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setattr(sb3_check, "train_and_evaluate", lambda *a: pytest.fail("it trained"))  # not refused
     message = refused(sb3_check.main, sb3_check.Args(device=device, output=str(tmp_path / "out")))
