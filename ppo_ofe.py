@@ -290,11 +290,8 @@ class OFENet(nn.Module):
 
 
 class ObsNormalizer(nn.Module):
-    """Running mean and variance of observations (Chan et al.'s parallel update), clipped normalisation.
-
-    Updated after each rollout, before PPO's epochs on it, from on-policy observations only; eps = 1e-2. Both as in
-    the authors' release.
-    """
+    """Running mean and variance of observations (Chan et al.'s parallel update), clipped normalisation; updated
+    after each rollout, before PPO's epochs on it, from on-policy observations only; eps = 1e-2: the release's."""
 
     def __init__(self, obs_dim: int, clip: float, eps: float = 1e-2):
         super().__init__()
@@ -307,8 +304,7 @@ class ObsNormalizer(nn.Module):
     def update(self, obs):
         obs = obs.to(torch.float64)
         n, mean, var = obs.shape[0], obs.mean(0), obs.var(0, unbiased=False)
-        total = self.count + n
-        delta = mean - self.mean
+        total, delta = self.count + n, mean - self.mean
         self.var.copy_((self.var * self.count + var * n + delta.pow(2) * self.count * n / total) / total)
         self.mean.add_(delta * n / total)
         self.count.copy_(total)
@@ -595,7 +591,7 @@ def check_args(args: Args) -> dict:
     learns_aux = not (args.no_ofe or args.same_params or args.no_aux)
     if args.ofe_pretrain_normalized and not learns_aux:
         ru.fail("--ofe-pretrain-normalized changes the OFENet's pre-training, and this run has none")
-    random_phase = "learning_starts" if not (args.no_ofe or args.same_params or args.no_aux) else None
+    random_phase = "learning_starts" if learns_aux else None
     env_kwargs = ru.check_flags(asdict(args), positive, ("ofe_pretrain_steps", "learning_starts"), random_phase,
                                 ("ofe_pretrain_steps", "ofe_pretrain_batch_size"))
     rollout = args.horizon * args.num_envs
@@ -617,10 +613,9 @@ def main(args: Args) -> str:
     random_steps = args.learning_starts if agent.learn_aux else 0  # the random phase feeds pre-training only
     # As in the authors' release, pre-training draws from a buffer of its own (the random phase's transitions);
     # the OFENet's replay and the normaliser only ever see on-policy data.
-    pretrain_rb, rb, flag = None, None, "--ofe-buffer-size"
-    if random_steps:
-        pretrain_rb = ru.ReplayBuffer(min(random_steps, args.total_timesteps) + args.num_envs, obs_dim, act_dim,
-                                      device, flag)
+    rb, flag = None, "--ofe-buffer-size"
+    pretrain_rb = ru.ReplayBuffer(min(random_steps, args.total_timesteps) + args.num_envs, obs_dim, act_dim, device,
+                                  flag) if random_steps else None
     if agent.learn_aux and not args.freeze_ofe:  # raw transitions, normalised when sampled
         rows = max(min(args.ofe_buffer_size, args.total_timesteps - random_steps), 0) + args.num_envs
         rb = ru.ReplayBuffer(rows, obs_dim, act_dim, device, flag)

@@ -884,10 +884,9 @@ class Run:
         if self.args["overwrite"]:  # only now, after every refusal and wandb's start: a failed start loses nothing
             for name in os.listdir(self.dir):
                 old_id = name == "wandb_id.txt" and not self.args["track"]  # --track has just written the new one
-                if name == "videos":
-                    shutil.rmtree(os.path.join(self.dir, name), ignore_errors=True)
-                elif name in RESULT_FILES + ABOUT_RESULTS or name.startswith("events.out.tfevents") or old_id:
-                    os.remove(os.path.join(self.dir, name))
+                if name in RESULT_FILES + ABOUT_RESULTS or name.startswith("events.out.tfevents") or old_id:
+                    path = os.path.join(self.dir, name)
+                    shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)  # videos/ is a folder
         if config is not None:
             text = json.dumps({"args": self.args, "command": sys.argv, "git_commit": git_commit(), **config,
                                "versions": versions()}, indent=2)

@@ -688,14 +688,14 @@ DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
 
 def publish(output_dir: str, suite: str) -> str:
     """Copy the report's DOCS_FILES from output_dir into docs/results/<suite>/ (each replaced whole); its folder."""
+    import run_utils
+
     folder = os.path.join(DOCS, suite)
     os.makedirs(folder, exist_ok=True)
     for name in DOCS_FILES:
         with open(os.path.join(output_dir, name), "rb") as f:
             data = f.read()
-        with open(os.path.join(folder, name) + ".tmp", "wb") as f:
-            f.write(data)
-        os.replace(os.path.join(folder, name) + ".tmp", os.path.join(folder, name))
+        run_utils.atomic_write(os.path.join(folder, name), lambda out: out.write(data))  # noqa: B023 (called here)
     return folder
 
 

@@ -224,12 +224,12 @@ def main(args: Args) -> int:
     # the device the runs use, in the JSON: SB3 would quietly train on the CPU where --device names a missing GPU
     device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
     try:
-        if torch.device(device).type == "cuda" and not torch.cuda.is_available():
-            raise SystemExit(f"sb3_check.py: error: --device {args.device}: this machine has no CUDA GPU "
-                             "(use cpu or auto)")
+        kind = torch.device(device).type
     except RuntimeError:
         raise SystemExit(f"sb3_check.py: error: --device {args.device!r} is no torch device (cpu, cuda, cuda:1, "
                          "auto)") from None
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise SystemExit(f"sb3_check.py: error: --device {args.device}: this machine has no CUDA GPU (use cpu or auto)")
     args = replace(args, device=device)
     import run_utils
 
