@@ -192,7 +192,7 @@ SUITES = {
                              borrow=("medium",)),
     # Issue 58: the paper's largest SAC gain, on Gymnasium's 376-d Humanoid-v4 (the 84 contact forces out of the
     # OFENet's target, as the release), with the paper's 8 layers; `medium-ablation`'s settings otherwise. A SAC
-    # (OFE) run here is ~7.5 h (TASK_SPEED), under the issue's 10 h: 300k steps, not 200k.
+    # (OFE) run here is ~6 h (TASK_SPEED), under the issue's 10 h: 300k steps, not 200k.
     "humanoid": Suite("SAC (OFE) against SAC on Humanoid-v4 (376-d), 300k steps, 3 seeds", ("Humanoid-v4",),
                       ("sac-ofe", "sac"), 3, 300_000, window=50_000, checkpoint_frequency=10_000),
     "dimensionality": Suite("Figure 5: an 8-layer OFENet of 4 to 128 units per layer on HalfCheetah-v4, five seeds",
@@ -221,8 +221,9 @@ EST_CPU = "Intel(R) Xeon(R) Processor"  # whose figures stand in for a CPU the t
 
 # A task's speed as a share of the table's (with an OFENet, without), where it is far from the small tasks' that the
 # table holds. Humanoid-v4: throughput.py's learning steps beside one other one-thread run on the AMD EPYC
-# (2026-12-25): SAC (OFE) with 8 layers 11.0 SPS, SAC 35.4, against the table's 21 and 61.
-TASK_SPEED = {"Humanoid-v4": (11.0 / 21, 35.4 / 61)}
+# (2026-12-25, 08:01, docs/results/speed/humanoid.json): SAC (OFE) with 8 layers 13.9 SPS, SAC 40.6, against the
+# table's 21 and 61 (an earlier sitting's machine of the same name gave 11.0 and 35.4).
+TASK_SPEED = {"Humanoid-v4": (13.9 / 21, 40.6 / 61)}
 
 
 def estimated_sps(method: Method, cpu: str = EST_CPU, env_id: str = "") -> float:

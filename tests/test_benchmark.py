@@ -418,11 +418,11 @@ def test_the_estimate_uses_this_cpus_speeds_and_names_the_cpu_they_come_from_on_
 
 
 def test_humanoids_estimate_is_its_measured_share_of_the_tables(tmp_path):
-    """Humanoid-v4's 376-d observation and 8-layer OFENet run at half the small tasks' speed (issue 58): the plan
-    of a suite that names it counts its runs' hours at its own speed, the other tasks' at the table's."""
+    """Humanoid-v4's 376-d observation and 8-layer OFENet run at two thirds of the small tasks' speed (issue 58): the
+    plan of a suite that names it counts its runs' hours at its own speed, the other tasks' at the table's."""
     ofe, raw = suites.METHODS["sac-ofe"], suites.METHODS["sac"]
-    assert suites.estimated_sps(ofe, "AMD EPYC", "Humanoid-v4") == pytest.approx(11.0)
-    assert suites.estimated_sps(raw, "AMD EPYC", "Humanoid-v4") == pytest.approx(35.4)
+    assert suites.estimated_sps(ofe, "AMD EPYC", "Humanoid-v4") == pytest.approx(13.9)
+    assert suites.estimated_sps(raw, "AMD EPYC", "Humanoid-v4") == pytest.approx(40.6)
     assert suites.estimated_sps(ofe, "AMD EPYC", "Hopper-v4") == 21
     runs = harness_module.plan(harness_module.parse(["--suite", "humanoid", "--seeds", "1", "--results-dir",
                                                      str(tmp_path)]))
