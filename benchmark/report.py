@@ -525,10 +525,17 @@ def method_colors(methods) -> dict:
     return {m: cmap(i % cmap.N) for i, m in enumerate(ordered)}
 
 
+def context_style(env_id: str, method: str) -> str:
+    """A method that reads another observation than the paper's for its task (Ant-v4's default 27-d beside the
+    111-d with contact forces, issue 57) is context, not an arm: dashed, as Figure 4's reader needs to tell it."""
+    other_obs = {m.label for m in suites.METHODS.values() if not m.task_flags}
+    return "--" if env_id in suites.ENV_FLAGS and method in other_obs else "-"
+
+
 def plot_curves(path: str, curves: pd.DataFrame, seeds: pd.DataFrame | None = None) -> dict:
     """Step-score curves per task, mean over seeds with the std shaded (the paper's Figure 2), and each seed's own
-    curve as a thin line (`seeds`: long_format's rows; at 3 seeds a mean can hide one seed that carries it); returns
-    each panel's colour per method."""
+    curve as a thin line (`seeds`: long_format's rows; at 3 seeds a mean can hide one seed that carries it), context
+    methods dashed; returns each panel's colour per method."""
     plt = pyplot()
     colors = method_colors(curves["method"])
     envs = list(dict.fromkeys(curves["env_id"]))
@@ -538,13 +545,14 @@ def plot_curves(path: str, curves: pd.DataFrame, seeds: pd.DataFrame | None = No
     drawn = {}
     for ax, env_id in zip(axes.flat, envs):
         for method, c in curves[curves["env_id"] == env_id].groupby("method", sort=False):
-            ax.plot(c["global_step"], c["mean"], label=method, color=colors[method])
+            style = context_style(env_id, method)
+            ax.plot(c["global_step"], c["mean"], label=method, color=colors[method], linestyle=style)
             ax.fill_between(c["global_step"], c["mean"] - c["std"], c["mean"] + c["std"], alpha=0.2,
                             color=colors[method])
             own = seeds[(seeds["task"] == env_id) & (seeds["method"] == method)] if seeds is not None else seeds
             for _, seed in (own.groupby("seed") if own is not None else ()):
                 ax.plot(seed["global_step"], seed["return_mean"], color=colors[method], linewidth=0.7, alpha=0.45,
-                        label="_seed")  # "_": left out of the legend
+                        linestyle=style, label="_seed")  # "_": left out of the legend
         drawn[env_id] = {line.get_label(): line.get_color() for line in ax.get_lines() if line.get_label() != "_seed"}
         ax.set_title(env_id)
         ax.set_xlabel("environment steps")

@@ -242,6 +242,26 @@ def test_every_seed_is_drawn_beside_the_mean_in_its_methods_colour(tmp_path, mon
     assert {c for c in by_colour} == set(drawn["Ant-v4"].values()) and len(drawn["Ant-v4"]) == 2  # no seed in it
 
 
+def test_the_context_on_another_observation_is_dashed_and_the_arms_solid(tmp_path, monkeypatch):
+    """Figure 4's context (SAC on Ant-v4's default 27-d observation, issue 57) dashed, mean and seeds; the arms on
+    the paper's 111-d solid; on a task with one observation nothing is dashed."""
+    arms = ("SAC (OFE)", "SAC same-params", "SAC 27-d obs", "SAC (OFE) 27-d obs")
+    rows = [{"env_id": env, "method": m, "global_step": s, "mean": 1.0, "std": 0.1}
+            for env, methods in (("Ant-v4", arms), ("Hopper-v4", ("SAC 27-d obs",))) for m in methods for s in (1, 2)]
+    seeds = pd.DataFrame([{"task": "Ant-v4", "method": m, "seed": 1, "global_step": s, "return_mean": s}
+                          for m in arms for s in (1, 2)])
+    figures = []
+    monkeypatch.setattr(report, "save", lambda fig, path: figures.append(fig))
+    report.plot_curves(str(tmp_path / "curves.png"), pd.DataFrame(rows), seeds)
+    ant, hopper = [a for a in figures[0].axes if a.get_lines()]
+    styles = {(line.get_label(), line.get_color()): line.get_linestyle() for line in ant.get_lines()}
+    colour = {line.get_label(): line.get_color() for line in ant.get_lines() if line.get_label() != "_seed"}
+    for m in arms:
+        want = "--" if "27-d" in m else "-"
+        assert styles[(m, colour[m])] == want and styles[("_seed", colour[m])] == want, m
+    assert {line.get_linestyle() for line in hopper.get_lines()} == {"-"}
+
+
 @pytest.mark.slow
 def test_report_command_writes_the_report_and_refuses_bad_input(tmp_path, capsys):
     write_run(tmp_path / "runs" / "a", "Hopper-v4", "SAC", "SAC", "raw", 1, [1.0, 2.0])
