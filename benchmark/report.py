@@ -324,6 +324,48 @@ def range_ratios(ranges: pd.DataFrame) -> pd.DataFrame:
                                        "ratio"])
 
 
+def separation(arm: pd.Series, ref: pd.Series) -> tuple:
+    """From which evaluation step on the mean curve `arm` stays on one side of `ref` at every later step both
+    reached (both indexed by global_step): (step, "above" or "below"); (None, "") where they meet at the last."""
+    d = (arm - ref).dropna()
+    if not len(d) or d.iloc[-1] == 0:
+        return None, ""
+    side = d > 0 if d.iloc[-1] > 0 else d < 0
+    other = side.index[~side.to_numpy()]
+    start = side.index[0] if not len(other) else side.index[side.index > other[-1]][0]
+    return int(start), "above" if d.iloc[-1] > 0 else "below"
+
+
+ARM_COLUMNS = ["env_id", "algo", "method", "seeds", "actual_mean", "to_ofe", "ofe_side", "ofe_from", "to_raw",
+               "raw_side", "raw_from"]
+
+
+def arms(summary: pd.DataFrame, curves: pd.DataFrame, random_steps: dict) -> pd.DataFrame:
+    """Each method that is neither its algorithm's OFE method nor its raw one (an ablation's arm, a context) against
+    both, on a task that has one of each (Figure 4's reading): its actual score over theirs, and from which step its
+    mean curve stays above or below theirs (separation; the random phases left out: `random_steps` per (task,
+    method))."""
+    rows = []
+    for (env_id, algo), group in summary.groupby(["env_id", "algo"]):
+        ofe, raw = group[group["role"] == "ofe"], group[group["role"] == "raw"]
+        if len(ofe) != 1 or len(raw) != 1:
+            continue
+        def curve(method, env_id=env_id):
+            return curves[(curves["env_id"] == env_id) & (curves["method"] == method)].set_index("global_step")["mean"]
+
+        for _, arm in group[~group["role"].isin(["ofe", "raw"])].iterrows():
+            row = {"env_id": env_id, "algo": algo, "method": arm["method"], "seeds": int(arm["seeds"]),
+                   "actual_mean": arm["actual_mean"]}
+            for role, ref in (("ofe", ofe.iloc[0]), ("raw", raw.iloc[0])):
+                after = max(random_steps.get((env_id, arm["method"]), 0), random_steps.get((env_id, ref["method"]), 0))
+                mine = curve(arm["method"])
+                step, side = separation(mine[mine.index > after], curve(ref["method"]))
+                row |= {f"to_{role}": arm["actual_mean"] / ref["actual_mean"], f"{role}_side": side,
+                        f"{role}_from": step}
+            rows.append(row)
+    return pd.DataFrame(rows, columns=ARM_COLUMNS)
+
+
 # ---------------- across tasks: Agarwal et al., "Deep RL at the edge of the statistical precipice" ----------------
 def iqm(x):
     """Interquartile mean along the last axis: the mean of the middle half, int(n/4) values cut from each end
@@ -448,7 +490,7 @@ def interval_text(low, high, n, digits=1, what="", why="") -> str:
 
 
 def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
-             problems: list, title: str, by_steps: pd.DataFrame) -> str:
+             problems: list, title: str, by_steps: pd.DataFrame, arm: pd.DataFrame | None = None) -> str:
     lines = [f"# {title}", "",
              f"Actual score: each seed's mean step score over its last {window:,} steps (less any evaluation at or "
              "before its --learning-starts: the random phase), mean ± std over seeds, "
@@ -476,6 +518,18 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
         lines += [f"| {r.env_id} | {r.algo} | {r.range_start:,}-{r.range_end:,} | "
                   f"{seed_means(r.ofe_seeds)} | {seed_means(r.raw_seeds)} | "
                   f"{fmt(r.ratio, 2)} |" for _, r in by_steps.iterrows()]
+    if arm is not None and len(arm):
+        def side(r, role):
+            step = r[f"{role}_from"]
+            return f"{r[f'{role}_side']} from {int(step):,}" if pd.notna(step) else "meets it at the end"
+
+        lines += ["", "Arms against their algorithm's OFE and raw methods (Figure 4): each arm's actual score over "
+                  "theirs, and from which evaluation step its mean curve stays above or below theirs to the last "
+                  "step both reached (random phases left out).", "",
+                  "| task | method | seeds | actual score | / OFE | against OFE | / raw | against raw |",
+                  "| --- | --- | ---: | ---: | ---: | --- | ---: | --- |"]
+        lines += [f"| {r.env_id} | {r.method} | {r.seeds} | {fmt(r.actual_mean)} | {fmt(r.to_ofe, 2)} | "
+                  f"{side(r, 'ofe')} | {fmt(r.to_raw, 2)} | {side(r, 'raw')} |" for _, r in arm.iterrows()]
     lines += ["", "## Across tasks (Agarwal et al., NeurIPS 2021)", "",
               "Normalised score: a seed's actual score divided by the paper's Table 1 score of its algorithm's raw "
               "method (SAC, TD3 or PPO) on that task, so 1.0 is what the paper's raw method reached within 1M steps; "
@@ -620,7 +674,7 @@ def atomic_text(path: str, text: str):
 
 def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
            output_dir: str | None = None, also: tuple = ()) -> dict:
-    """Write report.md, report.csv, ratios.csv, ranges.csv, curves.csv, scores.csv, evaluations_long.csv,
+    """Write report.md, report.csv, ratios.csv, ranges.csv, arms.csv, curves.csv, scores.csv, evaluations_long.csv,
     aggregates.csv, profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report
     at its folder's top), of the runs under results_dir and under each folder of `also` (another suite's runs that
     this one borrows); returns what it found."""
@@ -639,6 +693,7 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     ratio = ratios(summary)
     ranges = by_range(runs, window)
     by_steps = range_ratios(ranges)
+    arm = arms(summary, curves, {(r.env_id, r.label): r.random_steps for r in runs})
     agg, norm, scored = aggregates(scores, summary)
     profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"
@@ -648,10 +703,11 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     def out(name):
         return os.path.join(output_dir or results_dir, name)
 
-    atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title, by_steps))
+    atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title, by_steps, arm))
     atomic_text(out("report.csv"), summary.to_csv(index=False))
     atomic_text(out("ratios.csv"), ratio.to_csv(index=False))
     atomic_text(out("ranges.csv"), ranges.to_csv(index=False))
+    atomic_text(out("arms.csv"), arm.to_csv(index=False))
     atomic_text(out("curves.csv"), curves.to_csv(index=False))
     atomic_text(out("scores.csv"), scored.to_csv(index=False))
     long = long_format(runs)
@@ -666,7 +722,7 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     print(f"report: {len(runs)} runs -> {out('report.md')}")
     return {"runs": len(runs), "problems": problems, "summary": summary, "ratios": ratio, "aggregates": agg,
             "normalisers": norm, "scores": scored, "profile": profile, "ranges": ranges,
-            "range_ratios": by_steps}
+            "range_ratios": by_steps, "arms": arm}
 
 
 @dataclass

@@ -242,6 +242,38 @@ def test_every_seed_is_drawn_beside_the_mean_in_its_methods_colour(tmp_path, mon
     assert {c for c in by_colour} == set(drawn["Ant-v4"].values()) and len(drawn["Ant-v4"]) == 2  # no seed in it
 
 
+def test_separation_is_the_step_from_which_a_curve_stays_on_one_side():
+    steps = [10, 20, 30, 40, 50]
+    arm, ref = pd.Series([1.0, 5, 2, 6, 7], steps), pd.Series([2.0, 2, 3, 3, 3], steps)
+    assert report.separation(arm, ref) == (40, "above")
+    assert report.separation(ref, arm) == (40, "below")
+    assert report.separation(arm + 10, ref) == (10, "above")
+    assert report.separation(pd.Series([1.0, 2, 3], [10, 20, 30]), pd.Series([0.0, 1, 3], [10, 20, 30])) == (None, "")
+    # only the steps both reached: the reference stopped at 20, where the arm was above it
+    assert report.separation(arm, ref.loc[:20]) == (20, "above")
+
+
+def test_each_arm_is_set_against_its_algorithms_ofe_and_raw_methods():
+    """Figure 4's reading (issue 57): an arm's actual score over full's and original's, and from which step its mean
+    curve stays below or above each, its random phase left out; other algorithms' methods and the pair themselves
+    are no arms."""
+    summary = pd.DataFrame([
+        {"env_id": "Ant-v4", "method": m, "algo": algo, "role": role, "seeds": 3, "actual_mean": score}
+        for m, algo, role, score in (("SAC (OFE)", "SAC", "ofe", 4000.0), ("SAC", "SAC", "raw", 1000.0),
+                                     ("SAC no-bn", "SAC", "", 2000.0), ("TD3 no-bn", "TD3", "", 10.0))])
+    means = {"SAC (OFE)": [0, 1000, 3000, 4000], "SAC": [0, 500, 800, 1000], "SAC no-bn": [-5, 400, 1500, 2000],
+             "TD3 no-bn": [1, 1, 1, 1]}
+    curves = pd.DataFrame([{"env_id": "Ant-v4", "method": m, "global_step": step, "mean": float(v), "std": 0.0}
+                           for m, values in means.items() for step, v in zip((10, 20, 30, 40), values)])
+    arm = report.arms(summary, curves, {("Ant-v4", "SAC no-bn"): 10})
+    assert list(arm["method"]) == ["SAC no-bn"]
+    r = arm.iloc[0]
+    assert (r["to_ofe"], r["to_raw"]) == (0.5, 2.0)
+    assert (r["ofe_side"], r["ofe_from"]) == ("below", 20)  # step 10, below OFE's too, is its random phase
+    assert (r["raw_side"], r["raw_from"]) == ("above", 30)  # below raw at 20
+    assert report.arms(summary[summary["role"] != "raw"], curves, {}).empty  # no raw method: nothing to set against
+
+
 def test_the_context_on_another_observation_is_dashed_and_the_arms_solid(tmp_path, monkeypatch):
     """Figure 4's context (SAC on Ant-v4's default 27-d observation, issue 57) dashed, mean and seeds; the arms on
     the paper's 111-d solid; on a task with one observation nothing is dashed."""
