@@ -326,10 +326,11 @@ def range_ratios(ranges: pd.DataFrame) -> pd.DataFrame:
 
 def separation(arm: pd.Series, ref: pd.Series) -> tuple:
     """From which evaluation step on the mean curve `arm` stays on one side of `ref` at every later step both
-    reached (both indexed by global_step): (step, "above" or "below"); (None, "") where they meet at the last."""
+    reached (both indexed by global_step): (step, "above" or "below"); (None, "level") where they meet at the last,
+    (None, "") where they share no step."""
     d = (arm - ref).dropna()
     if not len(d) or d.iloc[-1] == 0:
-        return None, ""
+        return None, "level" if len(d) else ""
     side = d > 0 if d.iloc[-1] > 0 else d < 0
     other = side.index[~side.to_numpy()]
     start = side.index[0] if not len(other) else side.index[side.index > other[-1]][0]
@@ -521,7 +522,9 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
     if arm is not None and len(arm):
         def side(r, role):
             step = r[f"{role}_from"]
-            return f"{r[f'{role}_side']} from {int(step):,}" if pd.notna(step) else "meets it at the end"
+            if pd.notna(step):
+                return f"{r[f'{role}_side']} from {int(step):,}"
+            return "level at the last step" if r[f"{role}_side"] == "level" else "no step in common"
 
         lines += ["", "Arms against their algorithm's OFE and raw methods (Figure 4): each arm's actual score over "
                   "theirs, and from which evaluation step its mean curve stays above or below theirs to the last "

@@ -248,7 +248,9 @@ def test_separation_is_the_step_from_which_a_curve_stays_on_one_side():
     assert report.separation(arm, ref) == (40, "above")
     assert report.separation(ref, arm) == (40, "below")
     assert report.separation(arm + 10, ref) == (10, "above")
-    assert report.separation(pd.Series([1.0, 2, 3], [10, 20, 30]), pd.Series([0.0, 1, 3], [10, 20, 30])) == (None, "")
+    level = pd.Series([1.0, 2, 3], [10, 20, 30]), pd.Series([0.0, 1, 3], [10, 20, 30])
+    assert report.separation(*level) == (None, "level")
+    assert report.separation(arm, pd.Series([1.0], [60])) == (None, "")
     # only the steps both reached: the reference stopped at 20, where the arm was above it
     assert report.separation(arm, ref.loc[:20]) == (20, "above")
 
@@ -272,6 +274,18 @@ def test_each_arm_is_set_against_its_algorithms_ofe_and_raw_methods():
     assert (r["ofe_side"], r["ofe_from"]) == ("below", 20)  # step 10, below OFE's too, is its random phase
     assert (r["raw_side"], r["raw_from"]) == ("above", 30)  # below raw at 20
     assert report.arms(summary[summary["role"] != "raw"], curves, {}).empty  # no raw method: nothing to set against
+
+
+def test_the_report_writes_each_arms_row_from_its_runs(tmp_path):
+    write_run(tmp_path / "a", "Ant-v4", "SAC (OFE)", "SAC", "ofe", 1, [0, 40, 60, 80])
+    write_run(tmp_path / "b", "Ant-v4", "SAC", "SAC", "raw", 1, [0, 10, 20, 20])
+    write_run(tmp_path / "c", "Ant-v4", "SAC no-aux", "SAC", "", 1, [0, 5, 30, 40])
+    report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
+    arm = pd.read_csv(tmp_path / "out" / "arms.csv")
+    assert list(arm["method"]) == ["SAC no-aux"]
+    assert (arm["to_ofe"].iloc[0], arm["to_raw"].iloc[0]) == (35 / 70, 35 / 20)  # the last 20k: 30k and 40k
+    row = "| Ant-v4 | SAC no-aux | 1 | 35.0 | 0.50 | below from 20,000 | 1.75 | above from 30,000 |"
+    assert row in (tmp_path / "out" / "report.md").read_text().splitlines()
 
 
 def test_the_context_on_another_observation_is_dashed_and_the_arms_solid(tmp_path, monkeypatch):
