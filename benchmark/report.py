@@ -351,6 +351,7 @@ def arms(summary: pd.DataFrame, curves: pd.DataFrame, random_steps: dict) -> pd.
         ofe, raw = group[group["role"] == "ofe"], group[group["role"] == "raw"]
         if len(ofe) != 1 or len(raw) != 1:
             continue
+
         def curve(method, env_id=env_id):
             return curves[(curves["env_id"] == env_id) & (curves["method"] == method)].set_index("global_step")["mean"]
 
