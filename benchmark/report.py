@@ -358,9 +358,9 @@ def arms(summary: pd.DataFrame, curves: pd.DataFrame, random_steps: dict) -> pd.
         for _, arm in group[~group["role"].isin(["ofe", "raw"])].iterrows():
             row = {"env_id": env_id, "algo": algo, "method": arm["method"], "seeds": int(arm["seeds"]),
                    "actual_mean": arm["actual_mean"]}
+            mine = curve(arm["method"])
             for role, ref in (("ofe", ofe.iloc[0]), ("raw", raw.iloc[0])):
                 after = max(random_steps.get((env_id, arm["method"]), 0), random_steps.get((env_id, ref["method"]), 0))
-                mine = curve(arm["method"])
                 step, side = separation(mine[mine.index > after], curve(ref["method"]))
                 row |= {f"to_{role}": arm["actual_mean"] / ref["actual_mean"], f"{role}_side": side,
                         f"{role}_from": step}
