@@ -368,6 +368,111 @@ def arms(summary: pd.DataFrame, curves: pd.DataFrame, random_steps: dict) -> pd.
     return pd.DataFrame(rows, columns=ARM_COLUMNS)
 
 
+# ---------------- what explains the curves, and Figure 4's claims ----------------
+# The scalars a run logs that tell curves apart (TensorBoard's tag: its name here), averaged per half of its steps
+# in the run_summary.json the harness writes as a run ends and the results store keeps.
+DIAGNOSTICS = {"diagnostics/heldout_aux_loss": "held-out aux loss", "diagnostics/q_eval": "mean Q",
+               "diagnostics/return_eval": "discounted return", "losses/alpha": "alpha", "losses/entropy": "entropy"}
+DIAGNOSTIC_COLUMNS = ["env_id", "method", "diagnostic", "seeds", "first_half", "second_half"]
+
+
+def diagnostic_means(runs: list) -> tuple:
+    """Per (task, method, diagnostic): over the seeds whose run_summary.json has it (a run made by hand has none),
+    the mean of each seed's mean over the first and over the second half of its steps; and a line for each
+    unreadable run_summary.json."""
+    seeds, problems = {}, []
+    for r in runs:
+        path = os.path.join(r.path, "run_summary.json")
+        if not os.path.exists(path):
+            continue
+        try:
+            scalars = read_json(path)["scalars"]
+            halves = {name: (float(s["first_half"]), float(s["second_half"])) for tag, name in DIAGNOSTICS.items()
+                      if isinstance(s := scalars.get(tag), dict)}
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            problems.append(f"{r.path}: run_summary.json unreadable, its diagnostics left out "
+                            f"({type(e).__name__}: {e})")
+            continue
+        for name, pair in halves.items():
+            seeds.setdefault((r.env_id, r.label, name), []).append(pair)
+    rows = [{"env_id": e, "method": m, "diagnostic": d, "seeds": len(v),
+             "first_half": float(np.mean([a for a, _ in v])), "second_half": float(np.mean([b for _, b in v]))}
+            for (e, m, d), v in sorted(seeds.items())]
+    return pd.DataFrame(rows, columns=DIAGNOSTIC_COLUMNS), problems
+
+
+CLAIM_SEEDS = 3  # a claim is marked once every method it reads has this many seeds (the suites' 3)
+CLAIM_COLUMNS = ["env_id", "claim", "rule", "measured", "verdict"]
+
+
+def claims(summary: pd.DataFrame, scores: pd.DataFrame, curves: pd.DataFrame, diag: pd.DataFrame,
+           random_steps: dict) -> pd.DataFrame:
+    """Figure 4's four claims (the paper's Section 5.3, SAC on Ant) on each task where SAC's OFE and raw methods
+    (full and original) ran beside at least one arm (a method named ... no-bn, no-aux, same-params or freeze-ofe):
+    each by the rule stated beside it, "held" or "not held", or "open" while a method it reads has fewer than
+    CLAIM_SEEDS seeds or no run."""
+    rows = []
+    for env_id, group in summary[summary["algo"] == "SAC"].groupby("env_id"):
+        ofe, raw = group[group["role"] == "ofe"], group[group["role"] == "raw"]
+        arm = {m.split()[-1]: r.rename(m) for m, r in group[group["role"] == ""].set_index("method").iterrows()}
+        if len(ofe) == 1 and len(raw) == 1 and {"no-bn", "no-aux", "same-params", "freeze-ofe"} & set(arm):
+            mine = lambda frame, env_id=env_id: frame[frame["env_id"] == env_id]
+            rows += task_claims(ofe.iloc[0].rename(ofe.iloc[0]["method"]), raw.iloc[0].rename(raw.iloc[0]["method"]),
+                                arm, mine(scores), mine(curves), mine(diag),
+                                {m: s for (e, m), s in random_steps.items() if e == env_id})
+    return pd.DataFrame(rows, columns=CLAIM_COLUMNS)
+
+
+def task_claims(full: pd.Series, original: pd.Series, arm: dict, scores: pd.DataFrame, curves: pd.DataFrame,
+                diag: pd.DataFrame, random_steps: dict) -> list:
+    """claims()'s rows for one task: full, original and arm[name] are summary rows named by their method."""
+    seed_scores = lambda m: scores[scores["method"] == m.name]["actual"]
+
+    def band(m):  # the mean width of its curve's std band over seeds, past the random phase
+        c = curves[curves["method"] == m.name]
+        return float(c[c["global_step"] > random_steps.get(m.name, 0)]["std"].mean())
+
+    def aux(m):  # its held-out aux loss over the first and the second half of its steps (None: not logged)
+        d = diag[(diag["method"] == m.name) & (diag["diagnostic"] == "held-out aux loss")]
+        return (None, None) if d.empty else (d["first_half"].iloc[0], d["second_half"].iloc[0])
+
+    nobn, noaux, same, frozen = (arm.get(a) for a in ("no-bn", "no-aux", "same-params", "freeze-ofe"))
+    rules = [
+        ("no-bn has the larger spread", "its curve's std over seeds, averaged over the evaluations after the random "
+         "phase, above full's", [nobn, full]),
+        ("no-aux scores much lower", "every no-aux seed's actual score below every full seed's", [noaux, full]),
+        ("same-params beats original but not full", "its mean actual score above original's and below full's",
+         [same, original, full]),
+        ("freeze-ofe falls behind as its prediction degrades", "its mean actual score below full's, and its held-out "
+         "aux loss higher over the second half of the steps than over the first (means over seeds)", [frozen, full])]
+    rows = []
+    for claim, rule, needs in rules:
+        row = {"env_id": full["env_id"], "claim": claim, "rule": rule, "measured": "no run", "verdict": "open"}
+        rows.append(row)
+        if any(m is None for m in needs):
+            continue
+        if needs[0] is nobn:
+            row["measured"], held = f"{fmt(band(nobn))} against {fmt(band(full))}", band(nobn) > band(full)
+        elif needs[0] is noaux:
+            best, lowest = seed_scores(noaux).max(), seed_scores(full).min()
+            row["measured"] = (f"best seed {fmt(best)} against full's lowest {fmt(lowest)}; "
+                               f"{fmt(noaux['actual_mean'] / full['actual_mean'], 2)} of full's mean")
+            held = best < lowest
+        elif needs[0] is same:
+            row["measured"] = (f"{fmt(same['actual_mean'])} against {fmt(original['actual_mean'])} and "
+                               f"{fmt(full['actual_mean'])}")
+            held = original["actual_mean"] < same["actual_mean"] < full["actual_mean"]
+        else:
+            (first, second), (full_first, full_second) = aux(frozen), aux(full)
+            row["measured"] = f"{fmt(frozen['actual_mean'])} against {fmt(full['actual_mean'])}; held-out aux loss " + (
+                "not logged" if first is None else f"{fmt(first, 3)} -> {fmt(second, 3)}" +
+                (f" (full's {fmt(full_first, 3)} -> {fmt(full_second, 3)})" if full_first is not None else ""))
+            held = first is not None and frozen["actual_mean"] < full["actual_mean"] and second > first
+        short = [f"{m.name} n={m['seeds']}" for m in needs if m["seeds"] < CLAIM_SEEDS]
+        row["verdict"] = f"open ({', '.join(short)})" if short else "held" if held else "not held"
+    return rows
+
+
 # ---------------- across tasks: Agarwal et al., "Deep RL at the edge of the statistical precipice" ----------------
 def iqm(x):
     """Interquartile mean along the last axis: the mean of the middle half, int(n/4) values cut from each end
@@ -492,7 +597,8 @@ def interval_text(low, high, n, digits=1, what="", why="") -> str:
 
 
 def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
-             problems: list, title: str, by_steps: pd.DataFrame, arm: pd.DataFrame | None = None) -> str:
+             problems: list, title: str, by_steps: pd.DataFrame, arm: pd.DataFrame | None = None,
+             diag: pd.DataFrame | None = None, claim: pd.DataFrame | None = None) -> str:
     lines = [f"# {title}", "",
              f"Actual score: each seed's mean step score over its last {window:,} steps (less any evaluation at or "
              "before its --learning-starts: the random phase), mean ± std over seeds, "
@@ -534,6 +640,30 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
                   "| --- | --- | ---: | ---: | ---: | --- | ---: | --- |"]
         lines += [f"| {r.env_id} | {r.method} | {r.seeds} | {fmt(r.actual_mean)} | {fmt(r.to_ofe, 2)} | "
                   f"{side(r, 'ofe')} | {fmt(r.to_raw, 2)} | {side(r, 'raw')} |" for _, r in arm.iterrows()]
+    if claim is not None and len(claim):
+        lines += ["", f"The paper's claims of its ablation (Figure 4), each by the rule beside it; open while a method "
+                  f"it reads has fewer than {CLAIM_SEEDS} seeds.", "",
+                  "| task | claim | rule | measured | verdict |", "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {r.env_id} | {r.claim} | {r.rule} | {r.measured} | {r.verdict} |" for _, r in claim.iterrows()]
+    if diag is not None and len(diag):
+        wide = diag.pivot_table(index=["env_id", "method"], columns="diagnostic", values=["first_half", "second_half"],
+                                aggfunc="first")
+        n = diag.groupby(["env_id", "method"])["seeds"].max()
+        cell = lambda key, name, half, digits: fmt(wide[(half, name)].get(key, np.nan), digits) \
+            if (half, name) in wide.columns else ""
+        lines += ["", "What explains the curves (each run's run_summary.json: a scalar's mean over the first and the "
+                  "second half of the run's steps, then the mean over seeds): the auxiliary loss on each evaluation's "
+                  "episodes, which no update has seen; the critics' mean Q on the evaluated state-action pairs beside "
+                  "the discounted return that followed; the temperature alpha and the policy's entropy.", "",
+                  "| task | method | seeds | held-out aux loss, 1st half -> 2nd | mean Q, 2nd half | discounted "
+                  "return, 2nd half | alpha, 2nd half | entropy, 2nd half |",
+                  "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: |"]
+        for key in wide.index:
+            aux = cell(key, "held-out aux loss", "first_half", 3)
+            aux = f"{aux} -> {cell(key, 'held-out aux loss', 'second_half', 3)}" if aux else ""
+            lines.append(f"| {key[0]} | {key[1]} | {n[key]} | {aux} | {cell(key, 'mean Q', 'second_half', 1)} | "
+                         f"{cell(key, 'discounted return', 'second_half', 1)} | "
+                         f"{cell(key, 'alpha', 'second_half', 3)} | {cell(key, 'entropy', 'second_half', 2)} |")
     lines += ["", "## Across tasks (Agarwal et al., NeurIPS 2021)", "",
               "Normalised score: a seed's actual score divided by the paper's Table 1 score of its algorithm's raw "
               "method (SAC, TD3 or PPO) on that task, so 1.0 is what the paper's raw method reached within 1M steps; "
@@ -678,10 +808,10 @@ def atomic_text(path: str, text: str):
 
 def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
            output_dir: str | None = None, also: tuple = ()) -> dict:
-    """Write report.md, report.csv, ratios.csv, ranges.csv, arms.csv, curves.csv, scores.csv, evaluations_long.csv,
-    aggregates.csv, profile.csv and plots into output_dir (None: results_dir, as the harness keeps a suite's report
-    at its folder's top), of the runs under results_dir and under each folder of `also` (another suite's runs that
-    this one borrows); returns what it found."""
+    """Write report.md, report.csv, ratios.csv, ranges.csv, arms.csv, diagnostics.csv, claims.csv, curves.csv,
+    scores.csv, evaluations_long.csv, aggregates.csv, profile.csv and plots into output_dir (None: results_dir, as the
+    harness keeps a suite's report at its folder's top), of the runs under results_dir and under each folder of `also`
+    (another suite's runs that this one borrows); returns what it found."""
     runs, problems = load_runs(results_dir)
     for folder in also:
         more, more_problems = load_runs(folder)
@@ -697,7 +827,13 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     ratio = ratios(summary)
     ranges = by_range(runs, window)
     by_steps = range_ratios(ranges)
-    arm = arms(summary, curves, {(r.env_id, r.label): r.random_steps for r in runs})
+    random_steps = {(r.env_id, r.label): r.random_steps for r in runs}
+    arm = arms(summary, curves, random_steps)
+    diag, unreadable = diagnostic_means(runs)
+    problems += unreadable
+    for p in unreadable:
+        print(f"report: {p}", file=sys.stderr)
+    claim = claims(summary, scores, curves, diag, random_steps)
     agg, norm, scored = aggregates(scores, summary)
     profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"
@@ -707,11 +843,14 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     def out(name):
         return os.path.join(output_dir or results_dir, name)
 
-    atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title, by_steps, arm))
+    atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title, by_steps, arm, diag,
+                                           claim))
     atomic_text(out("report.csv"), summary.to_csv(index=False))
     atomic_text(out("ratios.csv"), ratio.to_csv(index=False))
     atomic_text(out("ranges.csv"), ranges.to_csv(index=False))
     atomic_text(out("arms.csv"), arm.to_csv(index=False))
+    atomic_text(out("diagnostics.csv"), diag.to_csv(index=False))
+    atomic_text(out("claims.csv"), claim.to_csv(index=False))
     atomic_text(out("curves.csv"), curves.to_csv(index=False))
     atomic_text(out("scores.csv"), scored.to_csv(index=False))
     long = long_format(runs)
@@ -726,7 +865,7 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     print(f"report: {len(runs)} runs -> {out('report.md')}")
     return {"runs": len(runs), "problems": problems, "summary": summary, "ratios": ratio, "aggregates": agg,
             "normalisers": norm, "scores": scored, "profile": profile, "ranges": ranges,
-            "range_ratios": by_steps, "arms": arm}
+            "range_ratios": by_steps, "arms": arm, "diagnostics": diag, "claims": claim}
 
 
 @dataclass

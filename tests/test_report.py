@@ -414,3 +414,84 @@ def test_no_range_ratio_without_one_ofe_and_one_raw_method(tmp_path):
     out = report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
     assert out["range_ratios"].empty and len(out["ranges"]) == 6
     assert "OFE / raw by steps" not in (tmp_path / "out" / "report.md").read_text()
+
+
+def write_summary(path, **halves):
+    """A run_summary.json as the harness writes it: {tag: {"first_half", "second_half", ...}} under "scalars"."""
+    tags = {"aux": "diagnostics/heldout_aux_loss", "q": "diagnostics/q_eval", "alpha": "losses/alpha"}
+    (path / "run_summary.json").write_text(json.dumps({"seconds": 1.0, "steps": 40_000, "scalars": {
+        tags[k]: {"mean": sum(v) / 2, "first_half": v[0], "second_half": v[1], "last_step": 40_000, "points": 4}
+        for k, v in halves.items()}}))
+
+
+ABLATION = {  # method: (its returns per seed at 10k..40k, its held-out aux loss over each half of its steps)
+    "SAC (OFE)": ([[0, 40, 60, 80], [0, 42, 62, 82], [0, 38, 58, 78]], (0.1, 0.03)),
+    "SAC": ([[0, 10, 20, 20], [0, 12, 22, 22], [0, 8, 18, 18]], None),
+    "SAC no-bn": ([[0, 10, 30, 50], [0, 60, 90, 110], [0, 30, 60, 80]], (0.1, 0.04)),
+    "SAC no-aux": ([[0, 5, 10, 10], [0, 5, 12, 14], [0, 5, 8, 6]], None),
+    "SAC same-params": ([[0, 20, 30, 40], [0, 22, 32, 42], [0, 18, 28, 38]], None),
+    "SAC freeze-ofe": ([[0, 30, 40, 50], [0, 32, 42, 52], [0, 28, 38, 48]], (0.1, 0.2)),
+}
+
+
+def write_ablation(root, methods=ABLATION):
+    for i, (method, (seeds, aux)) in enumerate(methods.items()):
+        role = {"SAC (OFE)": "ofe", "SAC": "raw"}.get(method, "")
+        for seed, returns in enumerate(seeds, 1):
+            path = root / f"m{i}" / f"seed{seed}"
+            write_run(path, "Ant-v4", method, "SAC", role, seed, returns)
+            write_summary(path, q=(1.0, 2.0 * seed), alpha=(0.5, 0.01), **({"aux": aux} if aux else {}))
+
+
+def test_diagnostics_are_each_methods_means_per_half_and_a_corrupt_summary_is_named(tmp_path):
+    write_ablation(tmp_path)
+    (tmp_path / "m1" / "seed3" / "run_summary.json").write_text("{not json")
+    found = report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
+    diag = pd.read_csv(tmp_path / "out" / "diagnostics.csv").set_index(["method", "diagnostic"])
+    assert diag.loc[("SAC (OFE)", "mean Q"), "second_half"] == pytest.approx(4.0)  # (2 + 4 + 6) / 3
+    assert diag.loc[("SAC", "mean Q"), ["seeds", "second_half"]].tolist() == [2, 3.0]  # seed 3's unreadable
+    assert diag.loc[("SAC freeze-ofe", "held-out aux loss"), ["first_half", "second_half"]].tolist() == \
+        pytest.approx([0.1, 0.2])
+    assert ("SAC", "held-out aux loss") not in diag.index  # raw SAC has no OFENet: none logged, none made up
+    assert any("m1/seed3: run_summary.json unreadable" in p for p in found["problems"])
+    md = (tmp_path / "out" / "report.md").read_text().splitlines()
+    assert "| Ant-v4 | SAC freeze-ofe | 3 | 0.100 -> 0.200 | 4.0 |  | 0.010 |  |" in md
+
+
+def verdicts(root, methods=ABLATION):
+    """claims()'s verdicts on hand-made runs of `methods` (the report's steps up to them, without its plots)."""
+    write_ablation(root, methods)
+    runs, _ = report.load_runs(str(root))
+    summary, curves, scores = report.summarize(runs, 20_000)
+    claim = report.claims(summary, scores, curves, report.diagnostic_means(runs)[0], {})
+    return claim.set_index("claim")
+
+
+def test_figure_4s_claims_are_marked_by_their_rules(tmp_path):
+    write_ablation(tmp_path)
+    report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
+    claim = pd.read_csv(tmp_path / "out" / "claims.csv").set_index("claim")["verdict"]
+    assert claim.to_dict() == {"no-bn has the larger spread": "held", "no-aux scores much lower": "held",
+                               "same-params beats original but not full": "held",
+                               "freeze-ofe falls behind as its prediction degrades": "held"}
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "| Ant-v4 | same-params beats original but not full | its mean actual score above original's and below " \
+           "full's | 35.0 against 20.0 and 70.0 | held |" in md
+
+    # each claim fails on numbers that contradict it, and stays open below 3 seeds or without its arm
+    changed = dict(ABLATION)
+    changed["SAC no-bn"] = ([[0, 40, 60, 80], [0, 41, 61, 81], [0, 39, 59, 79]], (0.1, 0.04))  # narrower than full
+    changed["SAC no-aux"] = ([[0, 5, 10, 10], [0, 5, 12, 14], [0, 70, 90, 90]], None)  # one seed above full's lowest
+    changed["SAC same-params"] = ([[0, 20, 30, 40], [0, 22, 32, 42]], None)  # 2 seeds
+    changed["SAC freeze-ofe"] = (ABLATION["SAC freeze-ofe"][0], (0.1, 0.05))  # its prediction improves
+    assert verdicts(tmp_path / "changed", changed)["verdict"].to_dict() == {
+        "no-bn has the larger spread": "not held", "no-aux scores much lower": "not held",
+        "same-params beats original but not full": "open (SAC same-params n=2)",
+        "freeze-ofe falls behind as its prediction degrades": "not held"}
+    changed["SAC freeze-ofe"] = ([[0, 40, 60, 90], [0, 42, 62, 92], [0, 38, 58, 88]], (0.1, 0.2))  # above full
+    changed["SAC same-params"] = ([[0, 20, 90, 90], [0, 22, 92, 92], [0, 18, 88, 88]], None)  # above full too
+    del changed["SAC no-bn"]
+    claim = verdicts(tmp_path / "fewer", changed)
+    assert claim.loc["no-bn has the larger spread", ["measured", "verdict"]].tolist() == ["no run", "open"]
+    assert claim.loc["same-params beats original but not full", "verdict"] == "not held"
+    assert claim.loc["freeze-ofe falls behind as its prediction degrades", "verdict"] == "not held"
