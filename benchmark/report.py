@@ -401,6 +401,29 @@ def diagnostic_means(runs: list) -> tuple:
     return pd.DataFrame(rows, columns=DIAGNOSTIC_COLUMNS), problems
 
 
+SERIES_COLUMNS = ["task", "method", "seed", "tag", "step", "value"]
+
+
+def load_series(runs: list) -> tuple:
+    """Every point of the diagnostics each run's scalars.csv holds (the results store's copy of its TensorBoard
+    events' SERIES), as rows of SERIES_COLUMNS; and a line for each unreadable scalars.csv."""
+    frames, problems = [], []
+    for r in runs:
+        path = os.path.join(r.path, "scalars.csv")
+        if not os.path.exists(path):
+            continue
+        try:
+            f = pd.read_csv(path)
+            if list(f.columns) != ["tag", "step", "value"]:
+                raise ValueError(f"columns {list(f.columns)}, not ['tag', 'step', 'value']")
+            frames.append(f.astype({"step": int, "value": float}).assign(task=r.env_id, method=r.label, seed=r.seed))
+        except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+            problems.append(f"{r.path}: scalars.csv unreadable, its curves left out ({type(e).__name__}: {e})")
+    if not frames:
+        return pd.DataFrame(columns=SERIES_COLUMNS), problems
+    return pd.concat(frames, ignore_index=True)[SERIES_COLUMNS], problems
+
+
 CLAIM_SEEDS = 3  # a claim is marked once every method it reads has this many seeds (the suites' 3)
 CLAIM_COLUMNS = ["env_id", "claim", "rule", "measured", "verdict"]
 
@@ -654,7 +677,8 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
         lines += ["", "What explains the curves (each run's run_summary.json: a scalar's mean over the first and the "
                   "second half of the run's steps, then the mean over seeds): the auxiliary loss on each evaluation's "
                   "episodes, which no update has seen; the critics' mean Q on the evaluated state-action pairs beside "
-                  "the discounted return that followed; the temperature alpha and the policy's entropy.", "",
+                  "the discounted return that followed; the temperature alpha and the policy's entropy. Point by "
+                  "point, where the runs' scalars.csv are at hand: diagnostics.png.", "",
                   "| task | method | seeds | held-out aux loss, 1st half -> 2nd | mean Q, 2nd half | discounted "
                   "return, 2nd half | alpha, 2nd half | entropy, 2nd half |",
                   "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: |"]
@@ -753,6 +777,36 @@ def plot_curves(path: str, curves: pd.DataFrame, seeds: pd.DataFrame | None = No
     return drawn
 
 
+PANELS = (("held-out aux loss", ("diagnostics/heldout_aux_loss",)),
+          ("mean Q (solid), discounted return (dotted)", ("diagnostics/q_eval", "diagnostics/return_eval")),
+          ("alpha", ("losses/alpha",)))
+
+
+def plot_diagnostics(path: str, series: pd.DataFrame, colors: dict):
+    """What tells the curves apart, per task a row: the held-out auxiliary loss, the critics' mean Q beside the
+    discounted return that followed, and alpha (log scale), each seed a line in its method's colour."""
+    plt = pyplot()
+    envs = list(dict.fromkeys(series["task"]))
+    fig, axes = plt.subplots(len(envs), len(PANELS), figsize=(5 * len(PANELS), 3.4 * len(envs)), squeeze=False)
+    for row, env_id in zip(axes, envs):
+        mine = series[series["task"] == env_id]
+        for ax, (title, tags) in zip(row, PANELS):
+            for (method, seed), s in mine[mine["tag"].isin(tags)].groupby(["method", "seed"], sort=False):
+                for tag, style in zip(tags, ("-", ":")):
+                    t = s[s["tag"] == tag]
+                    ax.plot(t["step"], t["value"], color=colors[method], linestyle=style, linewidth=0.9,
+                            label=method if seed == mine[mine["method"] == method]["seed"].min() and style == "-"
+                            else "_seed")
+            if title == "alpha" and len(mine[mine["tag"].isin(tags)]):
+                ax.set_yscale("log")
+            ax.set_title(f"{env_id}: {title}", fontsize=9)
+            ax.set_xlabel("environment steps")
+            if ax.get_lines():
+                ax.legend(fontsize=7)
+    fig.tight_layout()
+    save(fig, path)
+
+
 def plot_bars(path: str, summary: pd.DataFrame, title: str):
     """Actual score per method with its std (the paper's Figures 4 and 5)."""
     plt = pyplot()
@@ -834,6 +888,10 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     for p in unreadable:
         print(f"report: {p}", file=sys.stderr)
     claim = claims(summary, scores, curves, diag, random_steps)
+    series, unreadable = load_series(runs)
+    problems += unreadable
+    for p in unreadable:
+        print(f"report: {p}", file=sys.stderr)
     agg, norm, scored = aggregates(scores, summary)
     profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"
@@ -860,6 +918,10 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     plot_curves(out("curves.png"), curves, long)
     if len(profile):
         plot_profile(out("profile.png"), profile, method_colors(summary["method"]))
+    if len(series):
+        plot_diagnostics(out("diagnostics.png"), series, method_colors(summary["method"]))
+    elif os.path.exists(out("diagnostics.png")):  # an earlier report's, of runs no longer there
+        os.remove(out("diagnostics.png"))
     if bars:
         plot_bars(out("scores.png"), summary, title)
     print(f"report: {len(runs)} runs -> {out('report.md')}")
@@ -890,20 +952,23 @@ class Args:
 
 # What a suite's results page shows of its report, copied into docs/results/<suite>/ (--docs): one scheme for all
 DOCS_FILES = ("report.md", "curves.png", "evaluations_long.csv")
+DOCS_IF_MADE = ("diagnostics.png",)  # drawn where the runs' scalars.csv are at hand
 DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "results")
 
 
-def publish(output_dir: str, suite: str) -> str:
-    """Copy the report's DOCS_FILES from output_dir into docs/results/<suite>/ (each replaced whole); its folder."""
+def publish(output_dir: str, suite: str) -> tuple:
+    """Copy the report's DOCS_FILES (and those of DOCS_IF_MADE it drew) from output_dir into docs/results/<suite>/
+    (each replaced whole); its folder and the names copied."""
     import run_utils
 
     folder = os.path.join(DOCS, suite)
     os.makedirs(folder, exist_ok=True)
-    for name in DOCS_FILES:
+    names = DOCS_FILES + tuple(n for n in DOCS_IF_MADE if os.path.exists(os.path.join(output_dir, n)))
+    for name in names:
         with open(os.path.join(output_dir, name), "rb") as f:
             data = f.read()
         run_utils.atomic_write(os.path.join(folder, name), lambda out: out.write(data))  # noqa: B023 (called here)
-    return folder
+    return folder, names
 
 
 def main(args: Args) -> int:
@@ -921,8 +986,8 @@ def main(args: Args) -> int:
     if not report(args.results_dir, args.window, args.bars, args.title, output_dir, args.also)["runs"]:
         return 1
     if args.docs:
-        folder = publish(output_dir, os.path.basename(os.path.abspath(args.results_dir)))
-        print(f"report: {', '.join(DOCS_FILES)} -> {folder}")
+        folder, names = publish(output_dir, os.path.basename(os.path.abspath(args.results_dir)))
+        print(f"report: {', '.join(names)} -> {folder}")
     return 0
 
 

@@ -6,7 +6,8 @@
 A run is finished when its evaluations.csv reached the target steps its run.json names and it ended (model.pt,
 or the run_summary.json of a stored run). Each finished run gets
 its run_summary.json (the harness writes it as the run ends; here it is written for runs that lack one, from
-their TensorBoard events), and --git-add stages its evaluations.csv, config.json, run.json and run_summary.json.
+their TensorBoard events) and, where its events are at hand, its scalars.csv (SERIES, point by point); --git-add
+stages its evaluations.csv, config.json, run.json, run_summary.json and scalars.csv.
 """
 
 import json
@@ -21,7 +22,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import report  # noqa: E402
 import update_stats  # noqa: E402
 
-STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json")
+STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json", "scalars.csv")
+# The TensorBoard scalars a results page draws point by point (run_summary.json keeps their means only): what tells
+# the curves apart, as the events that hold them stay out of git.
+SERIES = ("diagnostics/heldout_aux_loss", "diagnostics/q_eval", "diagnostics/return_eval", "losses/alpha",
+          "losses/entropy")
 
 
 @dataclass
@@ -35,7 +40,7 @@ class Args:
 def write_run_summary(run_dir: str, steps: int, seconds: float | None = None):
     """A finished run's run_summary.json: how long it took (the harness's measure, else the run's own wall time: the
     last row's wall_time_s) and the means of its TensorBoard scalars, which the store keeps when the events are left
-    out of git."""
+    out of git; and its scalars.csv (write_scalars)."""
     if seconds is None:
         seconds = float(open(os.path.join(run_dir, "evaluations.csv")).read().split()[-1].split(",")[-1])
     try:
@@ -45,6 +50,21 @@ def write_run_summary(run_dir: str, steps: int, seconds: float | None = None):
     report.atomic_text(os.path.join(run_dir, "run_summary.json"), json.dumps({
         "seconds": round(seconds, 1), "steps": steps, "sps": round(steps / max(seconds, 1e-9), 1),
         "cpu": report.cpu_name(), "scalars": scalars}, indent=2))
+    write_scalars(run_dir)
+
+
+def write_scalars(run_dir: str) -> bool:
+    """A finished run's scalars.csv: every logged point (tag, step, value) of the SERIES its TensorBoard events hold;
+    False, and no file, where it has no events or none of them (a run made before its script logged them)."""
+    try:
+        points = update_stats.scalars(run_dir, SERIES)
+    except Exception as e:  # unreadable events: said, the run stays finished
+        print(f"store.py: {run_dir}: no scalars.csv, its events unreadable ({type(e).__name__}: {e})", file=sys.stderr)
+        return False
+    rows = [f"{tag},{step},{value:.6g}" for tag in SERIES for step, value in points.get(tag, [])]
+    if rows:
+        report.atomic_text(os.path.join(run_dir, "scalars.csv"), "tag,step,value\n" + "\n".join(rows) + "\n")
+    return bool(rows)
 
 
 def finished_steps(run_dir: str) -> tuple:
@@ -72,13 +92,15 @@ def main(args: Args) -> int:
                 unfinished.append(f"{root} (step {last} of {steps})")
                 continue
             if "run_summary.json" not in files:
-                write_run_summary(root, steps)
+                write_run_summary(root, steps)  # and its scalars.csv
+            elif "scalars.csv" not in files and any(f.startswith("events.out") for f in files):
+                write_scalars(root)
             finished.append(root)
     if not finished and not unfinished:  # a mistyped folder, as report.py refuses one
         raise SystemExit(f"store.py: error: no run under {' '.join(args.results_dirs)} (a harness run's folder "
                          "holds its run.json)")
     if args.git_add and finished:  # staged before the list is printed: a list piped into `head` stages them all
-        paths = [os.path.join(r, name) for r in finished for name in STORED]
+        paths = [p for r in finished for name in STORED if os.path.exists(p := os.path.join(r, name))]
         code = subprocess.run(["git", "add", "--", *paths]).returncode
         if code:
             raise SystemExit(f"store.py: error: git add exited {code}")

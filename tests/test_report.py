@@ -495,3 +495,41 @@ def test_figure_4s_claims_are_marked_by_their_rules(tmp_path):
     assert claim.loc["no-bn has the larger spread", ["measured", "verdict"]].tolist() == ["no run", "open"]
     assert claim.loc["same-params beats original but not full", "verdict"] == "not held"
     assert claim.loc["freeze-ofe falls behind as its prediction degrades", "verdict"] == "not held"
+
+
+def test_the_diagnostics_are_drawn_point_by_point_each_seed_in_its_methods_colour(tmp_path, monkeypatch):
+    """diagnostics.png from the runs' scalars.csv (the store's copy of their events): per task the held-out aux
+    loss, mean Q beside the discounted return (dotted), alpha; a corrupt scalars.csv is named and left out, and a
+    report of runs without any draws none (an earlier one's removed)."""
+    points = (("diagnostics/heldout_aux_loss", ((10_000, 0.3), (20_000, 0.5))),
+              ("diagnostics/q_eval", ((10_000, 1.0),)), ("diagnostics/return_eval", ((10_000, 2.0),)),
+              ("losses/alpha", ((10_000, 0.2), (20_000, 0.1))))
+    rows = "tag,step,value\n" + "".join(f"{tag},{step},{value}\n" for tag, pts in points for step, value in pts)
+    for seed in (1, 2):
+        write_run(tmp_path / "runs" / f"f{seed}", "Ant-v4", "SAC freeze-ofe", "SAC", "", seed, [0, 1])
+        (tmp_path / "runs" / f"f{seed}" / "scalars.csv").write_text(rows)
+    write_run(tmp_path / "runs" / "raw", "Ant-v4", "SAC", "SAC", "raw", 1, [0, 1])
+    (tmp_path / "runs" / "raw" / "scalars.csv").write_text("not,a\nscalars file\n")
+    found = report.report(str(tmp_path / "runs"), window=20_000, output_dir=str(tmp_path / "out"))
+    assert (tmp_path / "out" / "diagnostics.png").exists()
+    assert any("raw: scalars.csv unreadable" in p for p in found["problems"])
+
+    series, _ = report.load_series(report.load_runs(str(tmp_path / "runs"))[0])
+    figures = []
+    monkeypatch.setattr(report, "save", lambda fig, path: figures.append(fig))
+    colors = report.method_colors(["SAC", "SAC freeze-ofe"])
+    report.plot_diagnostics("x.png", series, colors)
+    aux, q, alpha = figures[0].axes
+    assert [(list(line.get_ydata()), line.get_color()) for line in aux.get_lines()] == \
+        [([0.3, 0.5], colors["SAC freeze-ofe"])] * 2  # each seed its own line
+    assert [line.get_linestyle() for line in q.get_lines()] == ["-", ":"] * 2  # mean Q, then the return it predicts
+    assert alpha.get_yscale() == "log" and [list(line.get_ydata()) for line in alpha.get_lines()] == [[0.2, 0.1]] * 2
+
+    monkeypatch.undo()
+    monkeypatch.setattr(report, "DOCS", str(tmp_path / "docs"))  # --docs: the page gets it beside the others
+    folder, names = report.publish(str(tmp_path / "out"), "suite")
+    assert sorted(os.listdir(folder)) == sorted(names) == sorted(report.DOCS_FILES + ("diagnostics.png",))
+    for seed in (1, 2):
+        os.remove(tmp_path / "runs" / f"f{seed}" / "scalars.csv")
+    report.report(str(tmp_path / "runs"), window=20_000, output_dir=str(tmp_path / "out"))
+    assert not (tmp_path / "out" / "diagnostics.png").exists()

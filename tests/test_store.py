@@ -22,8 +22,8 @@ STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json")
 
 def test_git_keeps_the_small_files_of_a_run_and_nothing_else():
     run_dir = "benchmark/results/some-suite/Hopper-v4/ppo/seed1"
-    names = (*STORED, "model.pt", "checkpoint.pt", "checkpoint.json", "events.out.tfevents.1.vm.2.0", "log.txt",
-             "videos/step5.mp4")
+    names = (*STORED, "scalars.csv", "model.pt", "checkpoint.pt", "checkpoint.json", "events.out.tfevents.1.vm.2.0",
+             "log.txt", "videos/step5.mp4")
     proc = subprocess.run(["git", "check-ignore", "--no-index", "--stdin"], cwd=ROOT, capture_output=True, text=True,
                           input="\n".join(f"{run_dir}/{n}" for n in names) + "\n")
     ignored = {os.path.relpath(p, run_dir) for p in proc.stdout.split()}
@@ -105,6 +105,43 @@ def test_a_runs_scalar_means_over_the_run_and_each_half_of_its_steps(tmp_path):
     kl = stats["losses/approx_kl"]
     assert kl == {"mean": 63 / 6, "first_half": 7 / 3, "second_half": 56 / 3, "last_step": 600, "points": 6}
     assert stats["losses/other"]["first_half"] is None and stats["losses/other"]["second_half"] == 5.0
+
+
+def test_the_store_keeps_the_diagnostics_point_by_point_where_the_events_are_at_hand(tmp_path):
+    """scalars.csv (issue 57's freeze-ofe: its held-out aux loss rising over training) holds every logged point of
+    store.SERIES and no other scalar, written by store.py for a finished run that lacks one; a run without events
+    gets none, and --git-add stages what each run has."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    runs = [tmp_path / "Ant-v4" / "sac-freeze-ofe" / f"seed{seed}" for seed in (1, 2)]
+    for run_dir in runs:
+        run_dir.mkdir(parents=True)
+        (run_dir / "evaluations.csv").write_text(",".join(store.report.COLUMNS) + "\n200,1.5,0,10,,50,4.0\n")
+        (run_dir / "run.json").write_text(json.dumps({"steps": 200}))
+        (run_dir / "config.json").write_text("{}")
+        (run_dir / "run_summary.json").write_text(json.dumps({"seconds": 4.0, "steps": 200}))
+    writer = SummaryWriter(str(runs[0]))
+    for step, loss in ((100, 0.25), (200, 0.5)):
+        writer.add_scalar("diagnostics/heldout_aux_loss", loss, step)
+        writer.add_scalar("losses/alpha", 0.1 / step, step)
+        writer.add_scalar("charts/SPS", 50.0, step)  # not a diagnostic: left to run_summary.json's means
+    writer.close()
+    cwd = os.getcwd()
+    os.chdir(tmp_path)  # git add, as a user runs it, in the repository
+    try:
+        store.main(store.Args((str(tmp_path),), git_add=True))
+    finally:
+        os.chdir(cwd)
+    kept = pd.read_csv(runs[0] / "scalars.csv")
+    assert kept.values.tolist() == [["diagnostics/heldout_aux_loss", 100, 0.25],
+                                    ["diagnostics/heldout_aux_loss", 200, 0.5],
+                                    ["losses/alpha", 100, 0.001], ["losses/alpha", 200, 0.0005]]
+    assert not (runs[1] / "scalars.csv").exists()
+    staged = subprocess.run(["git", "diff", "--cached", "--name-only"], cwd=tmp_path, capture_output=True, text=True,
+                            check=True).stdout.split()
+    assert sorted(staged) == sorted([f"Ant-v4/sac-freeze-ofe/seed{s}/{n}" for s in (1, 2) for n in STORED] +
+                                    ["Ant-v4/sac-freeze-ofe/seed1/scalars.csv"])
 
 
 def test_the_report_leaves_out_an_unfinished_harness_run(tmp_path):
