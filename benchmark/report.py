@@ -803,6 +803,8 @@ def plot_diagnostics(path: str, series: pd.DataFrame, colors: dict):
             ax.set_xlabel("environment steps")
             if ax.get_lines():
                 ax.legend(fontsize=7)
+            else:  # e.g. the held-out aux loss where no run with an OFENet has its scalars.csv
+                ax.text(0.5, 0.5, "no run has these points", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
     save(fig, path)
 
