@@ -460,39 +460,44 @@ def task_claims(full: pd.Series, original: pd.Series, arm: dict, scores: pd.Data
         return (None, None) if d.empty else (d["first_half"].iloc[0], d["second_half"].iloc[0])
 
     nobn, noaux, same, frozen = (arm.get(a) for a in ("no-bn", "no-aux", "same-params", "freeze-ofe"))
+
+    def spread():
+        return f"{fmt(band(nobn))} against {fmt(band(full))}", band(nobn) > band(full)
+
+    def much_lower():
+        best, lowest = seed_scores(noaux).max(), seed_scores(full).min()
+        return (f"best seed {fmt(best)} against full's lowest {fmt(lowest)}; "
+                f"{fmt(noaux['actual_mean'] / full['actual_mean'], 2)} of full's mean"), best < lowest
+
+    def between():
+        return (f"{fmt(same['actual_mean'])} against {fmt(original['actual_mean'])} and {fmt(full['actual_mean'])}",
+                original["actual_mean"] < same["actual_mean"] < full["actual_mean"])
+
+    def degrades():
+        (first, second), (full_first, full_second) = aux(frozen), aux(full)
+        loss = "not logged" if first is None else f"{fmt(first, 3)} -> {fmt(second, 3)}" + (
+            f" (full's {fmt(full_first, 3)} -> {fmt(full_second, 3)})" if full_first is not None else "")
+        return (f"{fmt(frozen['actual_mean'])} against {fmt(full['actual_mean'])}; held-out aux loss {loss}",
+                first is not None and frozen["actual_mean"] < full["actual_mean"] and second > first)
+
     rules = [
         ("no-bn has the larger spread", "its curve's std over seeds, averaged over the evaluations after the random "
-         "phase, above full's", [nobn, full]),
-        ("no-aux scores much lower", "every no-aux seed's actual score below every full seed's", [noaux, full]),
+         "phase, above full's", [nobn, full], spread),
+        ("no-aux scores much lower", "every no-aux seed's actual score below every full seed's", [noaux, full],
+         much_lower),
         ("same-params beats original but not full", "its mean actual score above original's and below full's",
-         [same, original, full]),
+         [same, original, full], between),
         ("freeze-ofe falls behind as its prediction degrades", "its mean actual score below full's, and its held-out "
-         "aux loss higher over the second half of the steps than over the first (means over seeds)", [frozen, full])]
+         "aux loss higher over the second half of the steps than over the first (means over seeds)", [frozen, full],
+         degrades)]
     rows = []
-    for claim, rule, needs in rules:
+    for claim, rule, needs, measure in rules:
         row = {"env_id": full["env_id"], "claim": claim, "rule": rule, "measured": "no run", "verdict": "open"}
+        if all(m is not None for m in needs):
+            row["measured"], held = measure()
+            short = [f"{m.name} n={m['seeds']}" for m in needs if m["seeds"] < CLAIM_SEEDS]
+            row["verdict"] = f"open ({', '.join(short)})" if short else "held" if held else "not held"
         rows.append(row)
-        if any(m is None for m in needs):
-            continue
-        if needs[0] is nobn:
-            row["measured"], held = f"{fmt(band(nobn))} against {fmt(band(full))}", band(nobn) > band(full)
-        elif needs[0] is noaux:
-            best, lowest = seed_scores(noaux).max(), seed_scores(full).min()
-            row["measured"] = (f"best seed {fmt(best)} against full's lowest {fmt(lowest)}; "
-                               f"{fmt(noaux['actual_mean'] / full['actual_mean'], 2)} of full's mean")
-            held = best < lowest
-        elif needs[0] is same:
-            row["measured"] = (f"{fmt(same['actual_mean'])} against {fmt(original['actual_mean'])} and "
-                               f"{fmt(full['actual_mean'])}")
-            held = original["actual_mean"] < same["actual_mean"] < full["actual_mean"]
-        else:
-            (first, second), (full_first, full_second) = aux(frozen), aux(full)
-            row["measured"] = f"{fmt(frozen['actual_mean'])} against {fmt(full['actual_mean'])}; held-out aux loss " + (
-                "not logged" if first is None else f"{fmt(first, 3)} -> {fmt(second, 3)}" +
-                (f" (full's {fmt(full_first, 3)} -> {fmt(full_second, 3)})" if full_first is not None else ""))
-            held = first is not None and frozen["actual_mean"] < full["actual_mean"] and second > first
-        short = [f"{m.name} n={m['seeds']}" for m in needs if m["seeds"] < CLAIM_SEEDS]
-        row["verdict"] = f"open ({', '.join(short)})" if short else "held" if held else "not held"
     return rows
 
 
@@ -874,6 +879,9 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
         runs, problems = runs + more, problems + more_problems
     runs, repeated = one_run_per_seed(runs, results_dir)
     problems += [repeated] if repeated else []
+    diag, unreadable_summaries = diagnostic_means(runs)
+    series, unreadable_series = load_series(runs)
+    problems += unreadable_summaries + unreadable_series
     for p in problems:
         print(f"report: {p}", file=sys.stderr)
     if not runs:
@@ -885,15 +893,7 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     by_steps = range_ratios(ranges)
     random_steps = {(r.env_id, r.label): r.random_steps for r in runs}
     arm = arms(summary, curves, random_steps)
-    diag, unreadable = diagnostic_means(runs)
-    problems += unreadable
-    for p in unreadable:
-        print(f"report: {p}", file=sys.stderr)
     claim = claims(summary, scores, curves, diag, random_steps)
-    series, unreadable = load_series(runs)
-    problems += unreadable
-    for p in unreadable:
-        print(f"report: {p}", file=sys.stderr)
     agg, norm, scored = aggregates(scores, summary)
     profile = performance_profile(scored)
     title = title or f"Results in {results_dir}"

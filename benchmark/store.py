@@ -25,8 +25,7 @@ import update_stats  # noqa: E402
 STORED = ("evaluations.csv", "config.json", "run.json", "run_summary.json", "scalars.csv")
 # The TensorBoard scalars a results page draws point by point (run_summary.json keeps their means only): what tells
 # the curves apart, as the events that hold them stay out of git.
-SERIES = ("diagnostics/heldout_aux_loss", "diagnostics/q_eval", "diagnostics/return_eval", "losses/alpha",
-          "losses/entropy")
+SERIES = tuple(report.DIAGNOSTICS)
 
 
 @dataclass
@@ -44,23 +43,28 @@ def write_run_summary(run_dir: str, steps: int, seconds: float | None = None):
     if seconds is None:
         seconds = float(open(os.path.join(run_dir, "evaluations.csv")).read().split()[-1].split(",")[-1])
     try:
-        scalars = update_stats.run_scalars(run_dir)
+        points = update_stats.scalars(run_dir, None)  # read once, for the means and for scalars.csv
+        scalars = update_stats.run_scalars(run_dir, points)
     except Exception as e:  # no or unreadable events: the summary says so, the run stays finished
-        scalars = {"error": f"{type(e).__name__}: {e}"}
+        points, scalars = None, {"error": f"{type(e).__name__}: {e}"}
     report.atomic_text(os.path.join(run_dir, "run_summary.json"), json.dumps({
         "seconds": round(seconds, 1), "steps": steps, "sps": round(steps / max(seconds, 1e-9), 1),
         "cpu": report.cpu_name(), "scalars": scalars}, indent=2))
-    write_scalars(run_dir)
+    if points is not None:
+        write_scalars(run_dir, points)
 
 
-def write_scalars(run_dir: str) -> bool:
-    """A finished run's scalars.csv: every logged point (tag, step, value) of the SERIES its TensorBoard events hold;
-    False, and no file, where it has no events or none of them (a run made before its script logged them)."""
-    try:
-        points = update_stats.scalars(run_dir, SERIES)
-    except Exception as e:  # unreadable events: said, the run stays finished
-        print(f"store.py: {run_dir}: no scalars.csv, its events unreadable ({type(e).__name__}: {e})", file=sys.stderr)
-        return False
+def write_scalars(run_dir: str, points: dict | None = None) -> bool:
+    """A finished run's scalars.csv: every logged point (tag, step, value) of the SERIES its TensorBoard events hold
+    (`points`: update_stats.scalars' where read already); False, and no file, where it has no events or none of them
+    (a run made before its script logged them)."""
+    if points is None:
+        try:
+            points = update_stats.scalars(run_dir, SERIES)
+        except Exception as e:  # unreadable events: said, the run stays finished
+            print(f"store.py: {run_dir}: no scalars.csv, its events unreadable ({type(e).__name__}: {e})",
+                  file=sys.stderr)
+            return False
     rows = [f"{tag},{step},{value:.6g}" for tag in SERIES for step, value in points.get(tag, [])]
     if rows:
         report.atomic_text(os.path.join(run_dir, "scalars.csv"), "tag,step,value\n" + "\n".join(rows) + "\n")

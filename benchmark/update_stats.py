@@ -56,11 +56,11 @@ def scalars(run_dir: str, tags: tuple) -> dict:
     return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in have if tags is None or tag in tags}
 
 
-def run_scalars(run_dir: str) -> dict:
-    """Every TensorBoard scalar of one run: its mean over the run and over each half of its steps, its last step and
-    its number of points."""
+def run_scalars(run_dir: str, points_by_tag: dict | None = None) -> dict:
+    """Every TensorBoard scalar of one run (`points_by_tag`: scalars(run_dir, None) where it has been read already):
+    its mean over the run and over each half of its steps, its last step and its number of points."""
     out = {}
-    for tag, points in scalars(run_dir, None).items():
+    for tag, points in (scalars(run_dir, None) if points_by_tag is None else points_by_tag).items():
         if not points:
             continue
         half, last = points[-1][0] / 2, points[-1][0]
