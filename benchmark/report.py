@@ -337,6 +337,34 @@ def separation(arm: pd.Series, ref: pd.Series) -> tuple:
     return int(start), "above" if d.iloc[-1] > 0 else "below"
 
 
+LEAD_COLUMNS = ["env_id", "algo", "method", "against", "curve", "side", "from_step", "above", "steps"]
+
+
+def leads(summary: pd.DataFrame, long: pd.DataFrame, curves: pd.DataFrame, random_steps: dict) -> pd.DataFrame:
+    """Where a task has one OFE and one raw method of an algorithm: from which evaluation step the OFE method's mean
+    curve, and each of its seeds' curves, stays above or below the raw method's mean curve (separation; the random
+    phases left out), and at how many of the steps both reached it is above."""
+    rows = []
+    for (env_id, algo), group in summary.groupby(["env_id", "algo"]):
+        ofe, raw = group[group["role"] == "ofe"], group[group["role"] == "raw"]
+        if len(ofe) != 1 or len(raw) != 1:
+            continue
+        mine, theirs = ofe["method"].iloc[0], raw["method"].iloc[0]
+        ref = curves[(curves["env_id"] == env_id) & (curves["method"] == theirs)].set_index("global_step")["mean"]
+        after = max(random_steps.get((env_id, mine), 0), random_steps.get((env_id, theirs), 0))
+        seeds = long[(long["task"] == env_id) & (long["method"] == mine)]
+        own = [("mean", curves[(curves["env_id"] == env_id) & (curves["method"] == mine)]
+                .set_index("global_step")["mean"])]
+        own += [(f"seed {s}", c.set_index("global_step")["return_mean"]) for s, c in seeds.groupby("seed")]
+        for name, curve in own:
+            curve = curve[curve.index > after]
+            step, side = separation(curve, ref)
+            d = (curve - ref).dropna()
+            rows.append({"env_id": env_id, "algo": algo, "method": mine, "against": theirs, "curve": name,
+                         "side": side, "from_step": step, "above": int((d > 0).sum()), "steps": len(d)})
+    return pd.DataFrame(rows, columns=LEAD_COLUMNS)
+
+
 ARM_COLUMNS = ["env_id", "algo", "method", "seeds", "actual_mean", "to_ofe", "ofe_side", "ofe_from", "to_raw",
                "raw_side", "raw_from"]
 
@@ -624,9 +652,17 @@ def interval_text(low, high, n, digits=1, what="", why="") -> str:
     return f"[{fmt(low, digits)}, {fmt(high, digits)}], n={n}{what}"
 
 
+def side_text(side: str, step) -> str:
+    """A separation as the report reads it: "above from 120,000", "level at the last step", "no step in common"."""
+    if pd.notna(step):
+        return f"{side} from {int(step):,}"
+    return "level at the last step" if side == "level" else "no step in common"
+
+
 def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm: pd.DataFrame, window: int,
              problems: list, title: str, by_steps: pd.DataFrame, arm: pd.DataFrame | None = None,
-             diag: pd.DataFrame | None = None, claim: pd.DataFrame | None = None) -> str:
+             diag: pd.DataFrame | None = None, claim: pd.DataFrame | None = None,
+             lead: pd.DataFrame | None = None) -> str:
     lines = [f"# {title}", "",
              f"Actual score: each seed's mean step score over its last {window:,} steps (less any evaluation at or "
              "before its --learning-starts: the random phase), mean ± std over seeds, "
@@ -654,12 +690,17 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
         lines += [f"| {r.env_id} | {r.algo} | {r.range_start:,}-{r.range_end:,} | "
                   f"{seed_means(r.ofe_seeds)} | {seed_means(r.raw_seeds)} | "
                   f"{fmt(r.ratio, 2)} |" for _, r in by_steps.iterrows()]
+    if lead is not None and len(lead):
+        lines += ["", "The OFE method against its raw method's mean curve: from which evaluation step its mean curve, "
+                  "and each of its seeds, stays above or below it to the last step both reached, and at how many of "
+                  "the evaluation steps both reached it is above (random phases left out).", "",
+                  "| task | methods | OFE curve | against the raw mean | above it at |",
+                  "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {r.env_id} | {r.method} against {r.against} | {r.curve} | {side_text(r.side, r.from_step)} | "
+                  f"{r.above} of {r.steps} steps |" for _, r in lead.iterrows()]
     if arm is not None and len(arm):
         def side(r, role):
-            step = r[f"{role}_from"]
-            if pd.notna(step):
-                return f"{r[f'{role}_side']} from {int(step):,}"
-            return "level at the last step" if r[f"{role}_side"] == "level" else "no step in common"
+            return side_text(r[f"{role}_side"], r[f"{role}_from"])
 
         lines += ["", "Arms against their algorithm's OFE and raw methods (Figure 4): each arm's actual score over "
                   "theirs, and from which evaluation step its mean curve stays above or below theirs to the last "
@@ -869,10 +910,10 @@ def atomic_text(path: str, text: str):
 
 def report(results_dir: str, window: int = 100_000, bars: bool = False, title: str = "",
            output_dir: str | None = None, also: tuple = ()) -> dict:
-    """Write report.md, report.csv, ratios.csv, ranges.csv, arms.csv, diagnostics.csv, claims.csv, curves.csv,
-    scores.csv, evaluations_long.csv, aggregates.csv, profile.csv and plots into output_dir (None: results_dir, as the
-    harness keeps a suite's report at its folder's top), of the runs under results_dir and under each folder of `also`
-    (another suite's runs that this one borrows); returns what it found."""
+    """Write report.md, report.csv, ratios.csv, ranges.csv, arms.csv, leads.csv, diagnostics.csv, claims.csv,
+    curves.csv, scores.csv, evaluations_long.csv, aggregates.csv, profile.csv and plots into output_dir (None:
+    results_dir, as the harness keeps a suite's report at its folder's top), of the runs under results_dir and under
+    each folder of `also` (another suite's runs that this one borrows); returns what it found."""
     runs, problems = load_runs(results_dir)
     for folder in also:
         more, more_problems = load_runs(folder)
@@ -893,6 +934,8 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     by_steps = range_ratios(ranges)
     random_steps = {(r.env_id, r.label): r.random_steps for r in runs}
     arm = arms(summary, curves, random_steps)
+    long = long_format(runs)
+    lead = leads(summary, long, curves, random_steps)
     claim = claims(summary, scores, curves, diag, random_steps)
     agg, norm, scored = aggregates(scores, summary)
     profile = performance_profile(scored)
@@ -904,16 +947,16 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
         return os.path.join(output_dir or results_dir, name)
 
     atomic_text(out("report.md"), markdown(summary, ratio, agg, norm, window, problems, title, by_steps, arm, diag,
-                                           claim))
+                                           claim, lead))
     atomic_text(out("report.csv"), summary.to_csv(index=False))
     atomic_text(out("ratios.csv"), ratio.to_csv(index=False))
     atomic_text(out("ranges.csv"), ranges.to_csv(index=False))
     atomic_text(out("arms.csv"), arm.to_csv(index=False))
+    atomic_text(out("leads.csv"), lead.to_csv(index=False))
     atomic_text(out("diagnostics.csv"), diag.to_csv(index=False))
     atomic_text(out("claims.csv"), claim.to_csv(index=False))
     atomic_text(out("curves.csv"), curves.to_csv(index=False))
     atomic_text(out("scores.csv"), scored.to_csv(index=False))
-    long = long_format(runs)
     atomic_text(out("evaluations_long.csv"), long.to_csv(index=False))
     atomic_text(out("aggregates.csv"), agg.to_csv(index=False))
     atomic_text(out("profile.csv"), profile.to_csv(index=False))
@@ -929,7 +972,7 @@ def report(results_dir: str, window: int = 100_000, bars: bool = False, title: s
     print(f"report: {len(runs)} runs -> {out('report.md')}")
     return {"runs": len(runs), "problems": problems, "summary": summary, "ratios": ratio, "aggregates": agg,
             "normalisers": norm, "scores": scored, "profile": profile, "ranges": ranges,
-            "range_ratios": by_steps, "arms": arm, "diagnostics": diag, "claims": claim}
+            "range_ratios": by_steps, "arms": arm, "leads": lead, "diagnostics": diag, "claims": claim}
 
 
 @dataclass

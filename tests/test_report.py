@@ -288,6 +288,34 @@ def test_the_report_writes_each_arms_row_from_its_runs(tmp_path):
     assert row in (tmp_path / "out" / "report.md").read_text().splitlines()
 
 
+def test_the_ofe_mean_and_each_seed_are_set_against_the_raw_mean_curve(tmp_path):
+    """Humanoid's reading (issue 58): from which step SAC (OFE)'s mean curve and each of its seeds stays above or
+    below SAC's mean curve, and at how many steps it is above; its random phase left out; no row where the task has
+    no raw method of the algorithm."""
+    write_run(tmp_path / "o1", "Ant-v4", "SAC (OFE)", "SAC", "ofe", 1, [0, 40, 60, 80])
+    write_run(tmp_path / "o2", "Ant-v4", "SAC (OFE)", "SAC", "ofe", 2, [0, 5, 30, 40])
+    write_run(tmp_path / "o3", "Ant-v4", "SAC (OFE)", "SAC", "ofe", 3, [0, 20, 10, 10])
+    write_run(tmp_path / "r1", "Ant-v4", "SAC", "SAC", "raw", 1, [0, 5, 20, 10])
+    write_run(tmp_path / "r2", "Ant-v4", "SAC", "SAC", "raw", 2, [0, 15, 20, 30])  # raw's mean: 0, 10, 20, 20
+    write_run(tmp_path / "t1", "Ant-v4", "TD3 (OFE)", "TD3", "ofe", 1, [0, 1, 2, 3])
+    runs, _ = report.load_runs(str(tmp_path))
+    summary, curves, _ = report.summarize(runs, 20_000)
+    lead = report.leads(summary, report.long_format(runs), curves, {})
+    got = {r.curve: (r.side, r.from_step, r.above, r.steps) for r in lead.itertuples()}
+    # OFE's mean is 0, 21.7, 33.3, 43.3: level at 10k, above from 20k
+    assert got == {"mean": ("above", 20_000, 3, 4), "seed 1": ("above", 20_000, 3, 4),
+                   "seed 2": ("above", 30_000, 2, 4), "seed 3": ("below", 30_000, 1, 4)}
+    assert set(lead["against"]) == {"SAC"} and set(lead["method"]) == {"SAC (OFE)"}
+    # seed 2 below the raw mean at 20k only: with the first 20k its random phase, it is above at every step left
+    late = report.leads(summary, report.long_format(runs), curves, {("Ant-v4", "SAC (OFE)"): 20_000})
+    assert late.set_index("curve").loc["seed 2", ["side", "from_step", "above", "steps"]].tolist() == \
+        ["above", 30_000, 2, 2]
+    report.report(str(tmp_path), window=20_000, output_dir=str(tmp_path / "out"))
+    assert len(pd.read_csv(tmp_path / "out" / "leads.csv")) == 4
+    assert "| Ant-v4 | SAC (OFE) against SAC | seed 3 | below from 30,000 | 1 of 4 steps |" in \
+        (tmp_path / "out" / "report.md").read_text().splitlines()
+
+
 def test_the_context_on_another_observation_is_dashed_and_the_arms_solid(tmp_path, monkeypatch):
     """Figure 4's context (SAC on Ant-v4's default 27-d observation, issue 57) dashed, mean and seeds; the arms on
     the paper's 111-d solid; on a task with one observation nothing is dashed."""
