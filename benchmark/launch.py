@@ -37,10 +37,23 @@ def die_with_parent():
         pass
 
 
+def peak_mib(pid: int, before=None):
+    """The larger of `before` and a running child's peak resident memory so far, in MiB: Linux's VmHWM, that of the
+    program it runs (rusage's maxrss would count the harness's own memory, which a fork copies before the exec);
+    `before` where it cannot be read (another system, a child that has ended)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            now = next((int(line.split()[1]) / 1024 for line in f if line.startswith("VmHWM:")), None)
+    except OSError:
+        return before
+    return before if now is None else max(now, before or 0.0)
+
+
 def run_local(runs: list, workers: int, progress, still_to_run=lambda run: True) -> dict:
-    """Run up to `workers` commands at once; returns {run key: (return code, seconds, log tail)}. A run for which
-    `still_to_run` is false when its turn comes (another process has finished it or is training it) is skipped."""
-    pending, running, results = list(runs), {}, {}
+    """Run up to `workers` commands at once; returns {run key: (return code, seconds, log tail, peak memory in MiB
+    or None)}. A run for which `still_to_run` is false when its turn comes (another process has finished it or is
+    training it) is skipped."""
+    pending, running, results, peaks = list(runs), {}, {}, {}
     try:
         while pending or running:
             while pending and len(running) < workers:
@@ -54,11 +67,13 @@ def run_local(runs: list, workers: int, progress, still_to_run=lambda run: True)
                 running[proc] = (run, log, time.time())
                 progress("start", run)
             time.sleep(0.2)
+            for proc in running:  # read while it runs: once it has exited its memory is gone
+                peaks[proc] = peak_mib(proc.pid, peaks.get(proc))
             for proc in [p for p in running if p.poll() is not None]:
                 run, log, t0 = running.pop(proc)
                 log.close()
-                results[run["key"]] = (proc.returncode, time.time() - t0, log_tail(log.name))
-                progress("end", run, proc.returncode, results[run["key"]][1])
+                results[run["key"]] = (proc.returncode, time.time() - t0, log_tail(log.name), peaks.pop(proc, None))
+                progress("end", run, *results[run["key"]][:2], results[run["key"]][3])
     except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM (run_utils.Terminated): stop the runs; the same command
         # resumes them from their checkpoints
         stop(list(running), getattr(e, "signum", signal.SIGINT))
@@ -113,8 +128,12 @@ def run_ray(runs: list, address: str | None, progress) -> dict:
         t0 = time.time()
         command = [sys.executable, *command[1:]]  # the worker's own Python: a node's may live elsewhere
         with open(os.path.join(run_dir, "log.txt"), "a") as log:
-            code = subprocess.run(command, cwd=ROOT, env=child_env(), stdout=log, stderr=subprocess.STDOUT).returncode
-        return code, time.time() - t0, log_tail(os.path.join(run_dir, "log.txt"))
+            proc = subprocess.Popen(command, cwd=ROOT, env=child_env(), stdout=log, stderr=subprocess.STDOUT)
+            peak = None
+            while proc.poll() is None:
+                peak = peak_mib(proc.pid, peak)
+                time.sleep(0.2)
+        return proc.returncode, time.time() - t0, log_tail(os.path.join(run_dir, "log.txt")), peak
 
     futures = {}
     for run in runs:
@@ -128,8 +147,8 @@ def run_ray(runs: list, address: str | None, progress) -> dict:
             try:
                 results[run["key"]] = ray.get(done[0])
             except ray.exceptions.RayError as e:  # a lost node or worker: the run is a failure, the rest go on
-                results[run["key"]] = (-1, 0.0, f"Ray: {type(e).__name__}: {e}")
-            progress("end", run, *results[run["key"]][:2])
+                results[run["key"]] = (-1, 0.0, f"Ray: {type(e).__name__}: {e}", None)
+            progress("end", run, *results[run["key"]][:2], results[run["key"]][3])
     finally:
         ray.shutdown()
     return results

@@ -551,7 +551,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
     # what it has CPUs for and queues the rest, unseen from here: its submitted runs stay pending until they end.
     pending, started, finished = {run["key"]: estimate(run) for run in todo}, {}, []
 
-    def progress(event, run, code=None, seconds=None):
+    def progress(event, run, code=None, seconds=None, peak_mib=None):
         if event == "start":
             # run.json says which command made the evaluations there, so it is written as that command starts: not
             # for a run whose turn never came (a Ctrl-C, a Ray cluster not found), whose evaluations are an older
@@ -579,7 +579,8 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
                 finished.append((cost, seconds, measured))
                 # a resumed run's time is its own (the wall_time_s of its kept steps, over every invocation): the
                 # harness saw only this invocation's part of its steps
-                store.write_run_summary(run["run_dir"], run["steps"], None if "--resume" in run["command"] else seconds)
+                store.write_run_summary(run["run_dir"], run["steps"], None if "--resume" in run["command"] else seconds,
+                                        peak_mib)
                 if not args.keep_checkpoints:
                     remove_checkpoint(run)
             word = "done" if code == 0 else f"FAILED ({code})"
@@ -595,7 +596,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
         left = ("finished", "running") + (() if args.overwrite else KEPT)
         results = launch.run_local(todo, workers, progress, lambda run: status(run) not in left)
 
-    failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail) in results.items() if code != 0}
+    failures = {key: {"returncode": code, "log_tail": tail} for key, (code, _, tail, _) in results.items() if code}
     path = os.path.join(results_folder(args), "summary.json")
     # A suite is often run in parts (--methods, --seeds, a restart): the earlier invocations' failures and durations
     # stay, each run's entry replaced by its latest try (a failure run again with success leaves the list).
@@ -611,7 +612,7 @@ def launch_and_summarize(args: Args, runs: list, todo: list, states: dict, worke
     atomic_json(path, {
         "suite": args.suite, "args": asdict(args), "runs": len(runs), "ran": len(todo), "failed": len(failures),
         "seconds": round(time.time() - t0, 1), "failures": failures, "failures_so_far": all_failures,
-        "durations_s": earlier_durations | {key: round(seconds, 1) for key, (_, seconds, _) in results.items()}})
+        "durations_s": earlier_durations | {key: round(seconds, 1) for key, (_, seconds, *_) in results.items()}})
     return failures
 
 

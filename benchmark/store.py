@@ -36,10 +36,11 @@ class Args:
     """stage the finished runs' small files with git add"""
 
 
-def write_run_summary(run_dir: str, steps: int, seconds: float | None = None):
+def write_run_summary(run_dir: str, steps: int, seconds: float | None = None, peak_mib: float | None = None):
     """A finished run's run_summary.json: how long it took (the harness's measure, else the run's own wall time: the
-    last row's wall_time_s) and the means of its TensorBoard scalars, which the store keeps when the events are left
-    out of git; and its scalars.csv (write_scalars)."""
+    last row's wall_time_s), its peak resident memory where the harness measured it (that of the invocation that
+    finished it; null otherwise) and the means of its TensorBoard scalars, which the store keeps when the events are
+    left out of git; and its scalars.csv (write_scalars)."""
     if seconds is None:
         seconds = float(open(os.path.join(run_dir, "evaluations.csv")).read().split()[-1].split(",")[-1])
     try:
@@ -49,7 +50,8 @@ def write_run_summary(run_dir: str, steps: int, seconds: float | None = None):
         points, scalars = None, {"error": f"{type(e).__name__}: {e}"}
     report.atomic_text(os.path.join(run_dir, "run_summary.json"), json.dumps({
         "seconds": round(seconds, 1), "steps": steps, "sps": round(steps / max(seconds, 1e-9), 1),
-        "cpu": report.cpu_name(), "scalars": scalars}, indent=2))
+        "cpu": report.cpu_name(), "peak_rss_mib": None if peak_mib is None else round(peak_mib, 1),
+        "scalars": scalars}, indent=2))
     if points is not None:
         write_scalars(run_dir, points)
 

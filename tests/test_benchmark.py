@@ -63,6 +63,8 @@ def check_smoke_results(results, methods=suites.SUITES["smoke"].methods, kept=Fa
         assert read_json(run_dir / "config.json")["args"]["exp_name"] == method.replace("-", "_")
         # every run writes one (at its first episode or rollout end from step 250 on); a finished run removes it
         assert (run_dir / "checkpoint.pt").exists() == kept, (method, seed)
+        # the launcher's measure of the run's peak memory (a script with torch and MuJoCo: a few hundred MiB)
+        assert 100 < read_json(run_dir / "run_summary.json")["peak_rss_mib"] < 4096, (method, seed)
     summary = pd.read_csv(results / "report.csv")
     assert len(summary) == len(methods) and set(summary["seeds"]) == {len(seeds)}
     label = suites.METHODS[methods[0]].label
@@ -126,6 +128,7 @@ def test_a_killed_harness_resumes_the_suite(tmp_path):
     # its time is the run's own over both invocations (the harness saw the second's only: 400-odd of its 700 steps)
     summary = read_json(second / "run_summary.json")
     assert summary["seconds"] == round(float(read_csv(second / "evaluations.csv")[-1]["wall_time_s"]), 1)
+    assert summary["peak_rss_mib"] > 100  # the invocation's that finished it
     assert [s for s, _ in tensorboard_tags(str(second))["charts/step_score"]] == steps
     assert not (second / "checkpoint.pt").exists()  # resumed from it, finished, removed
     assert not (second / "checkpoint.json").exists()
@@ -165,6 +168,26 @@ try:
 except KeyboardInterrupt:
     sys.exit(130)
 """
+
+
+def test_the_local_launcher_gives_each_runs_code_and_peak_memory(tmp_path):
+    """Issue 58's peak memory of a run: each child's own (os.wait4), not the largest child's so far."""
+    import launch
+
+    # the first writes 300 MiB and frees them: its peak, not what it holds at the end; each lives a second past it,
+    # as a training lives past its peak (read every 0.2 s)
+    commands = {"big": "import time; b = b'x' * (300 * 2**20); del b; time.sleep(1)",
+                "small": "import sys, time; time.sleep(1); sys.exit(3)"}
+    runs = []
+    for key, code in commands.items():
+        (tmp_path / key).mkdir()
+        runs.append({"key": key, "run_dir": str(tmp_path / key), "command": [sys.executable, "-c", code]})
+    ended = []
+    results = launch.run_local(runs, 1, lambda event, run, *a: ended.append((event, run["key"], *a)))
+    (big_code, big_s, _, big_peak), (small_code, _, _, small_peak) = results["big"], results["small"]
+    assert (big_code, small_code) == (0, 3)
+    assert 300 < big_peak < 600 and small_peak < 100  # the second ran after the first: its peak is its own
+    assert ("end", "big", 0, big_s, big_peak) in ended
 
 
 # the fast loop sends the terminal's Ctrl-C; the whole suite also a SIGINT to the harness alone (~4 s: its runs wait out
@@ -342,7 +365,7 @@ def test_a_run_whose_checkpoint_is_gone_says_it_starts_again_from_step_0(tmp_pat
             started.append(run["command"])
             progress("start", run)
             progress("end", run, 1, 0.0)
-        return {run["key"]: (1, 0.0, "") for run in runs}
+        return {run["key"]: (1, 0.0, "", None) for run in runs}
 
     monkeypatch.setattr(harness_module.launch, "run_local", launcher)
     out = run_py(capfd, *flags, check=False).stdout

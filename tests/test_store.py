@@ -59,6 +59,7 @@ def test_a_fresh_clone_knows_its_finished_runs_from_the_stored_files(tmp_path, s
     store.main(store.Args((str(done),)))
     by_store, by_harness = read_json(run_dir / "run_summary.json"), read_json(tmp_path / "by_harness.json")
     assert by_store["scalars"] == by_harness["scalars"] and 0 < by_store["seconds"] <= by_harness["seconds"]
+    assert by_harness["peak_rss_mib"] > 100 and by_store["peak_rss_mib"] is None  # measured by the launcher alone
     for name in STORED:
         shutil.copy(run_dir / name, clone / "Hopper-v4" / "ppo-ofe" / "seed1" / name)
     again = harness(*flags, "--results-dir", clone)
