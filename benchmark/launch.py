@@ -72,8 +72,9 @@ def run_local(runs: list, workers: int, progress, still_to_run=lambda run: True)
             for proc in [p for p in running if p.poll() is not None]:
                 run, log, t0 = running.pop(proc)
                 log.close()
-                results[run["key"]] = (proc.returncode, time.time() - t0, log_tail(log.name), peaks.pop(proc, None))
-                progress("end", run, *results[run["key"]][:2], results[run["key"]][3])
+                code, seconds, peak = proc.returncode, time.time() - t0, peaks.pop(proc, None)
+                results[run["key"]] = (code, seconds, log_tail(log.name), peak)
+                progress("end", run, code, seconds, peak)
     except KeyboardInterrupt as e:  # Ctrl-C or a SIGTERM (run_utils.Terminated): stop the runs; the same command
         # resumes them from their checkpoints
         stop(list(running), getattr(e, "signum", signal.SIGINT))

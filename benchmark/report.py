@@ -350,11 +350,11 @@ def leads(summary: pd.DataFrame, long: pd.DataFrame, curves: pd.DataFrame, rando
         if len(ofe) != 1 or len(raw) != 1:
             continue
         mine, theirs = ofe["method"].iloc[0], raw["method"].iloc[0]
-        ref = curves[(curves["env_id"] == env_id) & (curves["method"] == theirs)].set_index("global_step")["mean"]
+        task = curves[curves["env_id"] == env_id].set_index("global_step")
+        ref = task[task["method"] == theirs]["mean"]
         after = max(random_steps.get((env_id, mine), 0), random_steps.get((env_id, theirs), 0))
         seeds = long[(long["task"] == env_id) & (long["method"] == mine)]
-        own = [("mean", curves[(curves["env_id"] == env_id) & (curves["method"] == mine)]
-                .set_index("global_step")["mean"])]
+        own = [("mean", task[task["method"] == mine]["mean"])]
         own += [(f"seed {s}", c.set_index("global_step")["return_mean"]) for s, c in seeds.groupby("seed")]
         for name, curve in own:
             curve = curve[curve.index > after]
@@ -699,16 +699,14 @@ def markdown(summary: pd.DataFrame, ratio: pd.DataFrame, agg: pd.DataFrame, norm
         lines += [f"| {r.env_id} | {r.method} against {r.against} | {r.curve} | {side_text(r.side, r.from_step)} | "
                   f"{r.above} of {r.steps} steps |" for _, r in lead.iterrows()]
     if arm is not None and len(arm):
-        def side(r, role):
-            return side_text(r[f"{role}_side"], r[f"{role}_from"])
-
         lines += ["", "Arms against their algorithm's OFE and raw methods (Figure 4): each arm's actual score over "
                   "theirs, and from which evaluation step its mean curve stays above or below theirs to the last "
                   "step both reached (random phases left out).", "",
                   "| task | method | seeds | actual score | / OFE | against OFE | / raw | against raw |",
                   "| --- | --- | ---: | ---: | ---: | --- | ---: | --- |"]
         lines += [f"| {r.env_id} | {r.method} | {r.seeds} | {fmt(r.actual_mean)} | {fmt(r.to_ofe, 2)} | "
-                  f"{side(r, 'ofe')} | {fmt(r.to_raw, 2)} | {side(r, 'raw')} |" for _, r in arm.iterrows()]
+                  f"{side_text(r.ofe_side, r.ofe_from)} | {fmt(r.to_raw, 2)} | {side_text(r.raw_side, r.raw_from)} |"
+                  for _, r in arm.iterrows()]
     if claim is not None and len(claim):
         lines += ["", f"The paper's claims of its ablation (Figure 4), each by the rule beside it; open while a method "
                   f"it reads has fewer than {CLAIM_SEEDS} seeds.", "",

@@ -171,7 +171,8 @@ except KeyboardInterrupt:
 
 
 def test_the_local_launcher_gives_each_runs_code_and_peak_memory(tmp_path):
-    """Issue 58's peak memory of a run: each child's own (os.wait4), not the largest child's so far."""
+    """Issue 58's peak memory of a run: each child's own (its VmHWM, read while it runs), not the largest child's
+    so far."""
     import launch
 
     # the first writes 300 MiB and frees them: its peak, not what it holds at the end; each lives a second past it,
